@@ -1,0 +1,1 @@
+"""Pure control laws: OCC, DC, MSSMC and the composite NDOB controller."""

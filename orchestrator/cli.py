@@ -1,0 +1,173 @@
+"""`teleop`: the command line, a thin map onto library functions.
+
+Exit codes: 0 done, 1 simulation failed or diverged, 2 usage, 3 invalid system.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from orchestrator.fmu import FmuCallError
+from orchestrator.scenario import SCENARIO_DIR, InvalidSystem, configure
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INVALID = 0, 1, 2, 3
+DEFAULT_FMU_DIR = SCENARIO_DIR.parent / "build" / "fmus"
+CONTROLLERS = ("ndob", "occ", "dc", "mssmc")
+
+
+def _system_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped scenario name (default: case{N})")
+    p.add_argument("--case", type=int, choices=(1, 2), help="the paper's simulation case")
+    p.add_argument("--controller", choices=CONTROLLERS, help="bilateral controller (default: the scenario's)")
+    p.add_argument("--placement", choices=("local", "remote"), help="site of the controller (default: local)")
+    p.add_argument("--step", type=float, help="base communication step H [s]")
+    p.add_argument("--controller-step", type=float, help="controller sampling period, a multiple of H [s]")
+    p.add_argument("--delay", type=float, help="one-way delay, both directions [s]")
+    p.add_argument("--delay-fwd", type=float, help="one-way delay local -> remote [s]")
+    p.add_argument("--delay-bwd", type=float, help="one-way delay remote -> local [s]")
+    p.add_argument("--coupling", choices=("jacobi", "gauss-seidel"))
+    p.add_argument("--t-end", type=float, help="stop time [s]")
+    p.add_argument("--fmu-dir", help=f"folder of the FMUs (default: the scenario's, {DEFAULT_FMU_DIR})")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
+                   help="start value of a parameter or input, repeatable")
+
+
+def _configure(args):
+    return configure(args.scenario, args.case, args.controller, args.placement, args.step, args.controller_step,
+                     args.delay, args.delay_fwd, args.delay_bwd, args.coupling, args.t_end, args.fmu_dir,
+                     tuple(args.sets))
+
+
+def cmd_run(args) -> int:
+    from orchestrator.run import SUMMARY_KEYS, run_system
+    system = _configure(args)
+    out = Path(args.out) if args.out else Path("out") / Path(system.source).stem
+    progress = None if args.progress is None else args.progress
+    try:
+        result = run_system(system, out, progress=progress, plot=not args.no_plot)
+    except FmuCallError as err:
+        print(f"teleop: simulation failed: {err}\n(partial results in {out})", file=sys.stderr)
+        return EXIT_FAILED
+    s = result.summary
+    print(json.dumps({k: s.get(k) for k in SUMMARY_KEYS}, indent=None))
+    if result.status != "completed":
+        where = f" at t = {s['diverged_at']:.6g} s" if s.get("diverged_at") is not None else ""
+        detail = f" ({s['diverged_signal']} out of bounds)" if s.get("diverged_signal") else ""
+        if s.get("discarded_by"):
+            detail = f" ({s['discarded_by']} discarded the step: non-finite state)"
+        print(f"teleop: the loop {result.status}{where}{detail}; results kept in {out}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"results in {out}/ (results.csv, summary.json, plot.png)", file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_validate(args) -> int:
+    from orchestrator.run import validate
+    system = _configure(args)
+    validate(system)
+    print(f"{system.source}: valid ({len(system.components)} components, {len(system.connections)} connections, "
+          f"{system.coupling}, order {' -> '.join(system.order)})")
+    return EXIT_OK
+
+
+def cmd_list(args) -> int:
+    print("scenarios:")
+    for path in sorted(SCENARIO_DIR.glob("*.toml")):
+        head = next((l.lstrip("# ").strip() for l in path.read_text().splitlines() if l.startswith("#")), "")
+        print(f"  {path.stem:12s} {head}")
+    fmu_dir = Path(args.fmu_dir) if args.fmu_dir else DEFAULT_FMU_DIR
+    print(f"FMUs in {fmu_dir}:")
+    from fmpy import read_model_description
+    fmus = sorted(fmu_dir.glob("*.fmu"))
+    for path in fmus:
+        md = read_model_description(str(path))
+        print(f"  {path.name:22s} {(md.description or '')[:90]}")
+    if not fmus:
+        print("  (none: run `make fmus`)")
+    return EXIT_OK
+
+
+def cmd_info(args) -> int:
+    from orchestrator.fmu import describe
+    path = _fmu_path(args.fmu)
+    rows = describe(path).values()
+    print(f"{path}")
+    print(f"{'name':18s} {'causality':10s} {'variability':11s} {'type':8s} {'start':>12s} {'unit':12s} description")
+    for v in rows:
+        start = "" if v.start is None else str(v.start)
+        print(f"{v.name:18s} {v.causality:10s} {v.variability:11s} {v.type:8s} {start:>12s} {v.unit:12s} {v.description}")
+    return EXIT_OK
+
+
+def _fmu_path(name: str) -> Path:
+    path = Path(name)
+    if not path.exists() and (DEFAULT_FMU_DIR / name).exists():
+        path = DEFAULT_FMU_DIR / name
+    if not path.exists() and (DEFAULT_FMU_DIR / f"{name}.fmu").exists():
+        path = DEFAULT_FMU_DIR / f"{name}.fmu"
+    if not path.is_file():
+        raise InvalidSystem([f"FMU {name!r} not found (as a path or in {DEFAULT_FMU_DIR})"])
+    return path
+
+
+def cmd_simulate(args) -> int:
+    from orchestrator.single import simulate_one
+    path = _fmu_path(args.fmu)
+    out = Path(args.out) if args.out else Path("out") / path.stem
+    try:
+        csv = simulate_one(path, args.inputs, args.params, args.t_end, args.step, out)
+    except FmuCallError as err:
+        print(f"teleop: simulation failed: {err}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"results in {csv}", file=sys.stderr)
+    return EXIT_OK
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="teleop", description="Bilateral teleoperation co-simulation with FMI 2.0 FMUs")
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a system (a scenario file, or --case/--controller)")
+    _system_args(run)
+    run.add_argument("--out", help="output folder (default: out/<scenario>)")
+    run.add_argument("--no-plot", action="store_true", help="do not write plot.png")
+    run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                     help="progress bar (default: on a terminal for long runs)")
+    run.set_defaults(execute=cmd_run)
+    val = sub.add_parser("validate", help="check a system without running it")
+    _system_args(val)
+    val.set_defaults(execute=cmd_validate)
+    lst = sub.add_parser("list", help="list shipped scenarios and built FMUs")
+    lst.add_argument("--fmu-dir")
+    lst.set_defaults(execute=cmd_list)
+    info = sub.add_parser("info", help="variables of an FMU")
+    info.add_argument("fmu")
+    info.set_defaults(execute=cmd_info)
+    sim = sub.add_parser("simulate", help="run one FMU on its own with given inputs")
+    sim.add_argument("fmu")
+    sim.add_argument("--input", dest="inputs", action="append", default=[], metavar="NAME=VALUE|CSV",
+                     help="input held at VALUE, or read from a CSV file (columns time, value); repeatable")
+    sim.add_argument("--param", dest="params", action="append", default=[], metavar="NAME=VALUE",
+                     help="parameter start value; repeatable")
+    sim.add_argument("--t-end", type=float, default=1.0)
+    sim.add_argument("--step", type=float, default=1e-3)
+    sim.add_argument("--out", help="output folder (default: out/<FMU name>)")
+    sim.set_defaults(execute=cmd_simulate)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.execute(args)
+    except InvalidSystem as err:
+        print(f"teleop: {err}", file=sys.stderr)
+        return EXIT_INVALID
+    except KeyboardInterrupt:
+        print("teleop: interrupted; partial results are in the output folder", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,168 @@
+"""The master algorithm: fixed base step, Jacobi or Gauss-Seidel, multi-rate, delay lines.
+
+Components are anything with the `Component` shape (an FMU, or a fake in the tests):
+`input_names`, `output_names`, numpy arrays `inputs` / `outputs`, and the calls, in this order:
+setup(t0, t_end); exit_initialization() (after its inputs are written); then per step:
+push_inputs(), do_step(t, h) -> bool (False: discarded), pull_outputs(); close().
+
+Time is t_k = t0 + k h from the integer round counter k, never accumulated.
+
+History. Row r of the ring buffer H holds every component's published outputs at t_r. A
+component with rate n steps over n base steps; its new outputs are published at the round its
+step ends (held before that). Rows before t0 hold the initial outputs, so a receiver sees the
+sender's initial output until the first delayed value arrives.
+
+Round k (from t_k to t_{k+1}), components visited in `order`:
+  jacobi        a component due at k (k % n == 0) steps over [t_k, t_k + n h] with inputs from
+                row k - lag (lag = delay / h): every link adds one step of delay.
+  gauss-seidel  a component due at k ((k + 1) % n == 0) steps over [t_{k+1-n}, t_{k+1}]; an
+                input from a component earlier in the order reads row k + 1 - lag (the value
+                just published), from a later one row k - lag. In the right order (plants,
+                then the feedthrough components that read them) no link adds delay.
+After its turn a component publishes into row k + 1 (new outputs if its step ended, else held).
+Initialization runs in `order` for both couplings: each component's inputs are written from
+the outputs published so far, then it leaves initialization mode and publishes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Protocol, Sequence
+
+import numpy as np
+
+
+class Component(Protocol):
+    name: str
+    input_names: list[str]
+    output_names: list[str]
+    inputs: np.ndarray
+    outputs: np.ndarray
+
+    def setup(self, start_time: float, stop_time: float) -> None: ...
+    def exit_initialization(self) -> None: ...
+    def push_inputs(self) -> None: ...
+    def do_step(self, time: float, step: float) -> bool: ...
+    def pull_outputs(self) -> None: ...
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class Link:
+    """output `source.output` -> input `target.input`, delayed by `lag` base steps."""
+
+    source: str
+    output: str
+    target: str
+    input: str
+    lag: int = 0
+
+
+@dataclass(frozen=True)
+class Outcome:
+    rounds: int                 # rounds completed
+    time: float                 # time reached
+    discarded_by: str | None    # component whose step was discarded, if any
+    stopped: bool               # an observer asked to stop
+
+
+class _Plan:
+    """Per component: where its outputs live in a history row, and where its inputs come from."""
+
+    def __init__(self, comp: Component, start: int, rate: int):
+        self.comp, self.rate = comp, rate
+        self.start, self.stop = start, start + len(comp.output_names)
+        self.src: np.ndarray = np.zeros(0, dtype=np.intp)
+        self.offset: np.ndarray = np.zeros(0, dtype=np.intp)   # row = (k + offset) % depth
+        self.pending = np.zeros(len(comp.output_names))
+        self.arrival = -1
+
+
+class MasterAlgorithm:
+    def __init__(self, components: Sequence[Component], links: Sequence[Link], rates: dict[str, int],
+                 coupling: str, step: float, start_time: float):
+        if coupling not in ("jacobi", "gauss-seidel"):
+            raise ValueError(f"coupling = {coupling!r}: expected 'jacobi' or 'gauss-seidel'")
+        self.coupling, self.step, self.start_time = coupling, step, start_time
+        self.components = list(components)
+        self.plans: list[_Plan] = []
+        column = 0
+        for comp in self.components:
+            self.plans.append(_Plan(comp, column, rates.get(comp.name, 1)))
+            column += len(comp.output_names)
+        self.width = column
+        self.names = [f"{p.comp.name}.{o}" for p in self.plans for o in p.comp.output_names]
+        index = {name: i for i, name in enumerate(self.names)}
+        position = {c.name: i for i, c in enumerate(self.components)}
+        max_lag = max((link.lag for link in links), default=0)
+        self.depth = max_lag + 2
+        for plan in self.plans:
+            mine = {link.input: link for link in links if link.target == plan.comp.name}
+            missing = [n for n in plan.comp.input_names if n not in mine]
+            if missing:
+                raise ValueError(f"{plan.comp.name}: inputs without a link: {', '.join(missing)}")
+            ordered = [mine[n] for n in plan.comp.input_names]
+            plan.src = np.array([index[f"{l.source}.{l.output}"] for l in ordered], dtype=np.intp)
+            fresh = [coupling == "gauss-seidel" and position[l.source] < position[plan.comp.name] for l in ordered]
+            plan.offset = np.array([int(f) - l.lag for f, l in zip(fresh, ordered)], dtype=np.intp)
+        self.history = np.zeros((self.depth, self.width))
+        self.k = 0
+
+    def time_of(self, k: int) -> float:
+        return self.start_time + k * self.step
+
+    def _gather(self, plan: _Plan, k: int) -> None:
+        if len(plan.src):
+            plan.comp.inputs[:] = self.history[(k + plan.offset) % self.depth, plan.src]
+
+    def initialize(self, stop_time: float) -> np.ndarray:
+        """Set up every component and return the outputs published at t0."""
+        for plan in self.plans:
+            plan.comp.setup(self.start_time, stop_time)
+        row = self.history[0]
+        for plan in self.plans:
+            if len(plan.src):
+                plan.comp.inputs[:] = row[plan.src]
+            plan.comp.exit_initialization()
+            row[plan.start:plan.stop] = plan.comp.outputs
+        self.history[:] = row
+        return self.history[0]
+
+    def _due(self, plan: _Plan, k: int) -> bool:
+        return (k if self.coupling == "jacobi" else k + 1) % plan.rate == 0
+
+    def round(self) -> str | None:
+        """Advance one base step; returns the name of a component that discarded, else None."""
+        k, depth, history = self.k, self.depth, self.history
+        nxt = history[(k + 1) % depth]
+        now = history[k % depth]
+        for plan in self.plans:
+            comp = plan.comp
+            if self._due(plan, k):
+                first = k if self.coupling == "jacobi" else k + 1 - plan.rate
+                self._gather(plan, k)
+                comp.push_inputs()
+                if not comp.do_step(self.time_of(first), plan.rate * self.step):
+                    return comp.name
+                comp.pull_outputs()
+                plan.pending[:] = comp.outputs
+                plan.arrival = first + plan.rate
+            if plan.arrival == k + 1:
+                nxt[plan.start:plan.stop] = plan.pending
+            else:
+                nxt[plan.start:plan.stop] = now[plan.start:plan.stop]
+        self.k = k + 1
+        return None
+
+    def run(self, rounds: int, observe: Callable[[int, float, np.ndarray], bool] | None = None) -> Outcome:
+        """`rounds` base steps; observe(k, t_k, row) after each, returning True to stop."""
+        for _ in range(rounds):
+            culprit = self.round()
+            if culprit is not None:
+                return Outcome(self.k, self.time_of(self.k), culprit, False)
+            if observe is not None and observe(self.k, self.time_of(self.k), self.history[self.k % self.depth]):
+                return Outcome(self.k, self.time_of(self.k), None, True)
+        return Outcome(self.k, self.time_of(self.k), None, False)
+
+    def close(self) -> None:
+        for plan in self.plans:
+            plan.comp.close()

@@ -1,0 +1,1 @@
+"""Pure models of the teleoperation plant: robots, interaction forces, signal profiles."""
