@@ -139,7 +139,7 @@ class Law:
 
     name = ""
     state_names: tuple[str, ...] = ()
-    estimate_descriptions = ("", "")
+    estimates: tuple[tuple[str, str], tuple[str, str]] = (("", ""), ("", ""))  # (unit, description)
 
     def __init__(self, model: TeleopModel, gains):
         self.model, self.gains = model, gains

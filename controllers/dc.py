@@ -33,8 +33,8 @@ class DCGains:
 class DC(Law):
     name = "dc"
     state_names = ("w_X", "w_F")
-    estimate_descriptions = ("MDOB estimate f_dX^ of the position-channel disturbance [N]",
-                             "MDOB estimate f_dF^ of the force-channel disturbance [N]")
+    estimates = (("N", "MDOB estimate f_dX^ of the position-channel disturbance"),
+                 ("N", "MDOB estimate f_dF^ of the force-channel disturbance"))
 
     def __init__(self, model, gains: DCGains = DCGains()):
         super().__init__(model, gains)

@@ -33,8 +33,8 @@ class MSSMCGains:
 class MSSMC(Law):
     name = "mssmc"
     state_names = ("x_X0", "xd_X0", "xd_F0", "int_x_X", "int_f_F")
-    estimate_descriptions = ("integrated position sliding variable S_X = int sigma_X [m/s]",
-                             "integrated force sliding variable S_F = int sigma_F [m/s]")
+    estimates = (("m/s", "integrated position sliding variable S_X = int sigma_X"),
+                 ("m/s", "integrated force sliding variable S_F = int sigma_F"))
 
     def decay(self):
         return 0.0, 0.0, 0.0, 0.0, 0.0

@@ -43,8 +43,8 @@ class NDOBGains:
 class NDOB(Law):
     name = "ndob"
     state_names = ("z_1", "z_2")
-    estimate_descriptions = ("NDOB1 estimate d_1^ of the position-channel disturbance [m/s2]",
-                             "NDOB2 estimate d_2^ of the force-channel disturbance [N/s]")
+    estimates = (("m/s2", "NDOB1 estimate d_1^ of the position-channel disturbance"),
+                 ("N/s", "NDOB2 estimate d_2^ of the force-channel disturbance"))
 
     def decay(self):
         return self.gains.l1, self.gains.l2

@@ -32,8 +32,8 @@ class OCCGains:
 class OCC(Law):
     name = "occ"
     state_names = ("w_m", "w_s")
-    estimate_descriptions = ("WDOB estimate f_dm^ of the master's lumped disturbance [N]",
-                             "WDOB estimate f_ds^ of the slave's lumped disturbance [N]")
+    estimates = (("N", "WDOB estimate f_dm^ of the master's lumped task-space disturbance"),
+                 ("N", "WDOB estimate f_ds^ of the slave's lumped task-space disturbance"))
 
     def __init__(self, model, gains: OCCGains = OCCGains()):
         super().__init__(model, gains)

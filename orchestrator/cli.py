@@ -35,9 +35,10 @@ def _system_args(p: argparse.ArgumentParser) -> None:
 
 
 def _configure(args):
+    from orchestrator.run import variable_problems
     return configure(args.scenario, args.case, args.controller, args.placement, args.step, args.controller_step,
                      args.delay, args.delay_fwd, args.delay_bwd, args.coupling, args.t_end, args.fmu_dir,
-                     tuple(args.sets))
+                     tuple(args.sets), check=variable_problems)
 
 
 def cmd_run(args) -> int:
@@ -53,20 +54,19 @@ def cmd_run(args) -> int:
     s = result.summary
     print(json.dumps({k: s.get(k) for k in SUMMARY_KEYS}, indent=None))
     if result.status != "completed":
-        where = f" at t = {s['diverged_at']:.6g} s" if s.get("diverged_at") is not None else ""
-        detail = f" ({s['diverged_signal']} out of bounds)" if s.get("diverged_signal") else ""
+        what = f"diverged at t = {s['diverged_at']:.6g} s"
+        if s.get("diverged_signal"):
+            what += f" ({s['diverged_signal']} out of bounds)"
         if s.get("discarded_by"):
-            detail = f" ({s['discarded_by']} discarded the step: non-finite state)"
-        print(f"teleop: the loop {result.status}{where}{detail}; results kept in {out}", file=sys.stderr)
+            what += f"; {s['discarded_by']} discarded its step at t = {s['discarded_at']:.6g} s (non-finite state)"
+        print(f"teleop: the loop {what}; results kept in {out}", file=sys.stderr)
         return EXIT_FAILED
     print(f"results in {out}/ (results.csv, summary.json, plot.png)", file=sys.stderr)
     return EXIT_OK
 
 
 def cmd_validate(args) -> int:
-    from orchestrator.run import validate
-    system = _configure(args)
-    validate(system)
+    system = _configure(args)  # raises InvalidSystem with every problem
     print(f"{system.source}: valid ({len(system.components)} components, {len(system.connections)} connections, "
           f"{system.coupling}, order {' -> '.join(system.order)})")
     return EXIT_OK

@@ -25,8 +25,18 @@ SUMMARY_KEYS = ("case", "controller", "step", "controller_step", "delay_fwd", "d
 TYPES = {"Real": (int, float), "Integer": (int,), "Boolean": (bool,), "String": (str,), "Enumeration": (int,)}
 
 
-def check_variables(system: System) -> dict[str, dict]:
-    """Variable-level checks against each FMU's model description; every problem at once."""
+def check_variables(system: System) -> None:
+    """Raise InvalidSystem with every variable-level problem of `system`."""
+    problems = variable_problems(system)
+    if problems:
+        raise InvalidSystem(problems)
+
+
+def variable_problems(system: System) -> list[str]:
+    """Checks against each FMU's model description: variables exist, causalities fit
+    (outputs drive inputs), every input is connected or given a start value, start values
+    have the right type, recorded variables are outputs. Parts that are broken already
+    (missing FMU, unknown instance) are skipped: the structural checks report them."""
     problems: list[str] = []
     described: dict[str, dict] = {}
     for comp in system.components:
@@ -71,9 +81,7 @@ def check_variables(system: System) -> dict[str, dict]:
         v = var(inst, name, "record")
         if v is not None and v.causality != "output":
             problems.append(f"record: {ref} is a {v.causality}; only outputs can be recorded")
-    if problems:
-        raise InvalidSystem(problems)
-    return described
+    return problems
 
 
 def recorded_variables(system: System) -> list[str]:
@@ -82,10 +90,6 @@ def recorded_variables(system: System) -> list[str]:
     for terms in system.signals.values():
         out += [ref for ref in terms if ref not in out]
     return out
-
-
-def validate(system: System) -> None:
-    check_variables(system)
 
 
 @dataclass

@@ -4,7 +4,8 @@ A scenario file describes components (instance name, FMU file, site, start value
 multiple of the base step), connections "instance.output" -> "instance.input" with optional
 delays, the coupling scheme and order, times, recorded variables, derived signals (linear
 combinations of outputs), metrics and plots. `extends = "other.toml"` merges this file over
-another one (tables merge key by key, other values replace). A start value
+another one (tables merge key by key, other values replace). Arrays of tables
+([[connections]], [[plot]]) are appended to the base's. A start value
 `{ same_as = "instance.variable" }` takes the start value given to another component.
 
 Links between the sites "local" and "remote" get the one-way delays of [channel]
@@ -92,14 +93,21 @@ class System:
 
 # -- loading ------------------------------------------------------------------------------------
 def merge(base: dict, over: dict) -> dict:
-    """Tables merge key by key; any other value in `over` replaces the one in `base`."""
+    """Tables merge key by key, arrays of tables ([[connections]], [[plot]]) are appended to
+    the base's, any other value in `over` replaces the one in `base`."""
     out = dict(base)
     for key, value in over.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict) and "same_as" not in value:
             out[key] = merge(out[key], value)
+        elif _table_array(value) and _table_array(out.get(key)):
+            out[key] = list(out[key]) + list(value)
         else:
             out[key] = value
     return out
+
+
+def _table_array(value) -> bool:
+    return isinstance(value, list) and bool(value) and all(isinstance(v, dict) for v in value)
 
 
 def load_file(path: Path, _seen: tuple = ()) -> dict:
@@ -197,9 +205,12 @@ def _resolve_start(problems: list, components: dict) -> dict[str, dict]:
     return resolved
 
 
-def build_system(data: dict) -> System:
-    """The System described by `data`; raises InvalidSystem with every structural problem."""
-    problems: list[str] = []
+def build_system(data: dict, check=None, problems: list[str] | None = None) -> System:
+    """The System described by `data`; raises InvalidSystem with every structural problem.
+
+    `check(system) -> list[str]` adds further problems (e.g. variables against the FMUs), run
+    on the parts that could be built, so that everything is reported at once."""
+    problems = list(problems or [])
     sysd = data.get("system", {})
     fmu_dir = Path(sysd.get("fmu_dir", "."))
     step = _number(problems, "system.step", sysd.get("step"), 1e-3, positive=True)
@@ -326,9 +337,7 @@ def build_system(data: dict) -> System:
         for name in plot.get("signals", []):
             if name not in signals and name not in record:
                 problems.append(f"plot '{plot.get('title', '')}': '{name}' is neither a signal nor a recorded variable")
-    if problems:
-        raise InvalidSystem(problems)
-    return System(
+    system = System(
         source=sysd.get("source", ""), description=sysd.get("description", ""),
         components=tuple(components), connections=tuple(connections), coupling=coupling, order=tuple(order),
         start_time=start_time, stop_time=stop_time, step=step, channel=delays, record=record, signals=signals,
@@ -336,6 +345,11 @@ def build_system(data: dict) -> System:
         divergence_limits={k: float(v) for k, v in div.get("limits", {}).items()},
         plots=tuple(data.get("plot", [])), labels=dict(data.get("labels", {})),
     )
+    if check is not None:
+        problems += check(system)
+    if problems:
+        raise InvalidSystem(problems)
+    return system
 
 
 def derive_order(names: list[str], connections) -> list[str]:
@@ -359,11 +373,12 @@ def configure(scenario: str | None = None, case: int | None = None, controller: 
               placement: str | None = None, step: float | None = None, controller_step: float | None = None,
               delay: float | None = None, delay_fwd: float | None = None, delay_bwd: float | None = None,
               coupling: str | None = None, t_end: float | None = None, fmu_dir: str | None = None,
-              sets: tuple[str, ...] = ()) -> System:
+              sets: tuple[str, ...] = (), check=None) -> System:
     """The System of a scenario file (or of the shipped `case{N}.toml`) with overrides applied.
 
     Each keyword maps to one flag of `teleop run`; `sets` are "instance.variable=value" start
-    values, the value read as a TOML literal (a bare word is a string).
+    values, the value read as a TOML literal (a bare word is a string). `check` as in
+    build_system; every problem is reported in one InvalidSystem.
     """
     if scenario is None:
         if case is None:
@@ -420,6 +435,4 @@ def configure(scenario: str | None = None, case: int | None = None, controller: 
         except tomllib.TOMLDecodeError:
             value = text
         data = set_dotted(data, f"components.{inst}.start.{var}", value)
-    if problems:
-        raise InvalidSystem(problems)
-    return build_system(data)
+    return build_system(data, check, problems)

@@ -150,7 +150,12 @@ def fmu_class(adapter_cls, **options):
             self.adapter.exit_initialization()
 
         def do_step(self, current_time, step_size):
-            return self.adapter.do_step(current_time, step_size)
+            try:
+                return self.adapter.do_step(current_time, step_size)
+            except (ArithmeticError, ValueError) as err:  # e.g. cos(inf): the state left the finite numbers
+                self.log(f"{self.instance_name}: non-finite state in the step from t = {current_time:.9g} s "
+                         f"({err}); step discarded", Fmi2Status.discard)
+                return False
 
         def to_xml(self, model_options=dict()):
             return self.adapter.describe(Fmi2Slave.to_xml(self, model_options))

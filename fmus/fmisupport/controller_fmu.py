@@ -32,10 +32,9 @@ class ControllerAdapter(Adapter):
                 self.add_parameter(f.name, getattr(model, f.name), f.metadata["unit"], f.metadata["description"])
         for name in MEASUREMENT_NAMES:
             self.add_input(name, *MEASUREMENT_UNITS[name])
-        estimates = dict(zip(("dist_hat_1", "dist_hat_2"), self.law_cls.estimate_descriptions))
+        units = {**COMMAND_UNITS, **dict(zip(("dist_hat_1", "dist_hat_2"), self.law_cls.estimates))}
         for name in COMMAND_NAMES:
-            unit, description = COMMAND_UNITS.get(name, ("", estimates.get(name, "")))
-            self.add_output(name, unit, description)
+            self.add_output(name, *units[name])
 
     def _measurements(self) -> Measurements:
         return Measurements(*(getattr(self.slave, name) for name in MEASUREMENT_NAMES))

@@ -1,0 +1,141 @@
+"""`teleop` as a user runs it: outputs, messages and exit codes (0 ok, 1 failed/diverged,
+2 usage, 3 invalid system). Each call is a separate process, as on the command line."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT
+from orchestrator.run import SUMMARY_KEYS
+
+
+def teleop(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd or ROOT, timeout=600)
+
+
+def test_run_writes_results_summary_and_plot(tmp_path):
+    out = tmp_path / "run"
+    proc = teleop("run", "--case", 1, "--controller", "mssmc", "--t-end", 0.5, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(SUMMARY_KEYS) <= set(summary)
+    assert (summary["case"], summary["controller"], summary["step"], summary["n_steps"]) == (1, "mssmc", 1e-3, 500)
+    assert summary["diverged"] is False and summary["rms_eP"] > 0
+    header = (out / "results.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "time" and {"master.x", "slave.x", "e_P", "e_F"} <= set(header)
+    assert len((out / "results.csv").read_text().splitlines()) == 502
+    assert (out / "plot.png").stat().st_size > 10_000
+    assert json.loads(proc.stdout.splitlines()[0])["controller"] == "mssmc"
+
+
+def test_run_a_scenario_file_with_overrides(tmp_path):
+    out = tmp_path / "file"
+    proc = teleop("run", ROOT / "scenarios" / "case2.toml", "--controller", "dc", "--step", 2e-3,
+                  "--controller-step", 4e-3, "--delay-fwd", 4e-3, "--t-end", 0.2, "--coupling", "jacobi",
+                  "--out", out, "--no-plot")
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["case"], s["controller"], s["step"], s["controller_step"], s["delay_fwd"], s["delay_bwd"],
+            s["coupling"], s["n_steps"]) == (2, "dc", 2e-3, 4e-3, 4e-3, 0.0, "jacobi", 100)
+    assert not (out / "plot.png").exists()
+
+
+def test_unstable_delay_is_reported_as_diverged_not_as_a_crash(tmp_path):
+    out = tmp_path / "unstable"
+    proc = teleop("run", "--case", 2, "--controller", "ndob", "--delay", 0.02, "--t-end", 2, "--out", out)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr and "diverged" in proc.stderr or "discarded" in proc.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["diverged"] is True and 0 < s["diverged_at"] < 2
+    rows = (out / "results.csv").read_text().splitlines()
+    assert 2 < len(rows) < 2002  # the partial results are kept
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--step", 0], "system.step = 0.0: expected a number > 0"),
+    (["--delay", 0.0015], "nearest valid: 0.001 or 0.002"),
+    (["--delay", -0.001], "channel.forward = -0.001: expected a number >= 0"),
+    (["--controller-step", 0.0015], "controller_step = 0.0015: expected a whole multiple of the step 0.001 s; nearest valid: 0.001 or 0.002"),
+    (["--delay", 0.001, "--delay-fwd", 0.002], "either --delay or --delay-fwd/--delay-bwd"),
+    (["--t-end", -1], "system.stop_time = -1.0: expected a time after start_time = 0.0"),
+    (["--t-end", 0.0105], "a whole number of steps"),
+    (["--fmu-dir", "/nonexistent"], "does not exist (build the FMUs with `make fmus`)"),
+    (["--set", "master.nosuch=1"], "master has no variable 'nosuch'"),
+    (["--set", "master.x=1"], "a output cannot be given a start value"),
+])
+def test_invalid_systems_exit_3_with_a_message(args, needle, tmp_path):
+    proc = teleop("run", "--case", 1, *args, "--out", tmp_path / "x")
+    assert proc.returncode == 3, proc.stderr
+    assert needle in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_every_problem_of_a_scenario_is_reported_at_once(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'''extends = "{ROOT / 'scenarios' / 'case1.toml'}"
+[system]
+step = 1e-3
+stop_time = 1.0
+[components.ghost]
+fmu = "Nope.fmu"
+[[connections]]
+from = "phantom.x"
+to = "operator.x"
+[[connections]]
+from = "controller.tau_m"
+to = "slave.q"
+''')
+    proc = teleop("validate", bad)
+    assert proc.returncode == 3
+    for needle in ("unknown instance 'phantom'", "Nope.fmu does not exist", "input operator.x is driven twice",
+                   "output wired to output: slave.q is not an input"):
+        assert needle in proc.stderr, (needle, proc.stderr)
+
+
+@pytest.mark.parametrize("args", [["run", "--case", 3], ["run", "--controller", "pid"], ["fly"], ["run", "--step", "abc"]])
+def test_usage_errors_exit_2(args):
+    proc = teleop(*args)
+    assert proc.returncode == 2 and "usage:" in proc.stderr
+
+
+def test_fmu_failure_names_instance_function_time_status_and_log(tmp_path):
+    proc = teleop("run", "--case", 1, "--set", "master.m0=-1", "--t-end", 0.1, "--out", tmp_path / "f")
+    assert proc.returncode == 1
+    for needle in ("master: exitInitializationMode failed at t = 0 s with status", "m0 = -1.0: expected a finite number > 0"):
+        assert needle in proc.stderr, proc.stderr
+    assert json.loads((tmp_path / "f" / "summary.json").read_text())["status"] == "failed"
+
+
+def test_validate_list_info(tmp_path):
+    ok = teleop("validate", "--case", 2, "--controller", "occ")
+    assert ok.returncode == 0 and "valid" in ok.stdout
+    listed = teleop("list")
+    assert listed.returncode == 0 and "case1" in listed.stdout and "ControllerNDOB.fmu" in listed.stdout
+    info = teleop("info", "MasterPlant")
+    assert info.returncode == 0
+    assert any(line.split()[:2] == ["tau", "input"] for line in info.stdout.splitlines())
+
+
+def test_simulate_one_fmu_with_constant_and_csv_inputs(tmp_path):
+    csv = tmp_path / "tau.csv"
+    csv.write_text("time,tau\n0,0\n1,2\n")
+    out = tmp_path / "sim"
+    proc = teleop("simulate", "MasterPlant", "--input", f"tau={csv}", "--input", "f_ext=0.5",
+                  "--param", "c_q=0", "--param", "c_qd=0", "--param", "g0=0", "--param", "d_offset=0",
+                  "--t-end", 1.0, "--step", 0.01, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    lines = (out / "results.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    last = dict(zip(header, map(float, lines[-1].split(","))))
+    assert len(lines) == 102 and last["time"] == pytest.approx(1.0)
+    assert last["tau"] == pytest.approx(2.0)
+    # q'' = (tau - l f_ext) / m0 with tau ramping 0 -> 2: the angle is close to the integral
+    exact = (2.0 / 6 - 0.5 * 0.5 / 2) / 5.0
+    assert last["q"] == pytest.approx(exact, rel=0.05)
+    bad = teleop("simulate", "MasterPlant", "--input", "bogus=1")
+    assert bad.returncode == 3 and "not an input of this FMU" in bad.stderr

@@ -1,0 +1,48 @@
+"""The FMUs run outside the repo, in a fresh virtual environment that has only fmpy and numpy."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import venv
+from pathlib import Path
+
+import pytest
+
+from conftest import FMU_NAMES, HARNESS, ROOT, fmu_path
+
+PINS = ("fmpy==0.3.32", "numpy==2.4.6")
+
+
+@pytest.fixture(scope="module")
+def bare_python(tmp_path_factory):
+    env = tmp_path_factory.mktemp("bare-venv")
+    venv.create(env, with_pip=True)
+    python = env / "bin" / "python"
+    proc = subprocess.run([str(python), "-m", "pip", "install", "--quiet", *PINS], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    listed = subprocess.run([str(python), "-m", "pip", "list", "--format=json"], capture_output=True, text=True)
+    names = {p["name"].lower() for p in json.loads(listed.stdout)}
+    assert "pythonfmu" not in names and "scipy" not in names and "teleop-fmi" not in names
+    return python
+
+
+@pytest.mark.slow
+def test_every_fmu_runs_in_an_environment_with_only_fmpy_and_numpy(bare_python, tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    shutil.copy(HARNESS, elsewhere)
+    for name in FMU_NAMES:
+        fmu = shutil.copy(fmu_path(name), elsewhere)
+        spec = elsewhere / f"{name}.json"
+        spec.write_text(json.dumps({"fmu": str(fmu), "stop": 0.05, "step": 1e-3, "start_values": {}, "inputs": {}}))
+        result = elsewhere / f"{name}.out.json"
+        proc = subprocess.run([str(bare_python), "-I", str(elsewhere / HARNESS.name), str(spec), str(result)],
+                              cwd=elsewhere, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        res = json.loads(result.read_text())
+        assert res["error"] is None, (name, res["error"], res["log"])
+        assert len(res["time"]) == 51
+        assert res["modules"] and all(str(ROOT) not in f for f in res["modules"]), res["modules"]
+    assert str(ROOT) not in str(elsewhere)
