@@ -73,6 +73,8 @@ class _Plan:
         self.start, self.stop = start, start + len(comp.output_names)
         self.src: np.ndarray = np.zeros(0, dtype=np.intp)
         self.offset: np.ndarray = np.zeros(0, dtype=np.intp)   # row = (k + offset) % depth
+        self.common_offset: int | None = None                   # all inputs from one row (the usual case)
+        self.phase = 0                                          # due at rounds k with (k + phase) % rate == 0
         self.pending = np.zeros(len(comp.output_names))
         self.arrival = -1
 
@@ -104,6 +106,9 @@ class MasterAlgorithm:
             plan.src = np.array([index[f"{l.source}.{l.output}"] for l in ordered], dtype=np.intp)
             fresh = [coupling == "gauss-seidel" and position[l.source] < position[plan.comp.name] for l in ordered]
             plan.offset = np.array([int(f) - l.lag for f, l in zip(fresh, ordered)], dtype=np.intp)
+            if len(set(plan.offset.tolist())) == 1:
+                plan.common_offset = int(plan.offset[0])
+            plan.phase = 0 if coupling == "jacobi" else 1
         self.history = np.zeros((self.depth, self.width))
         self.k = 0
 
@@ -111,7 +116,9 @@ class MasterAlgorithm:
         return self.start_time + k * self.step
 
     def _gather(self, plan: _Plan, k: int) -> None:
-        if len(plan.src):
+        if plan.common_offset is not None:
+            np.take(self.history[(k + plan.common_offset) % self.depth], plan.src, out=plan.comp.inputs)
+        elif len(plan.src):
             plan.comp.inputs[:] = self.history[(k + plan.offset) % self.depth, plan.src]
 
     def initialize(self, stop_time: float) -> np.ndarray:
@@ -127,9 +134,6 @@ class MasterAlgorithm:
         self.history[:] = row
         return self.history[0]
 
-    def _due(self, plan: _Plan, k: int) -> bool:
-        return (k if self.coupling == "jacobi" else k + 1) % plan.rate == 0
-
     def round(self) -> str | None:
         """Advance one base step; returns the name of a component that discarded, else None."""
         k, depth, history = self.k, self.depth, self.history
@@ -137,15 +141,18 @@ class MasterAlgorithm:
         now = history[k % depth]
         for plan in self.plans:
             comp = plan.comp
-            if self._due(plan, k):
-                first = k if self.coupling == "jacobi" else k + 1 - plan.rate
+            if (k + plan.phase) % plan.rate == 0:  # due this round
+                first = k + plan.phase - plan.rate if plan.phase else k
                 self._gather(plan, k)
                 comp.push_inputs()
-                if not comp.do_step(self.time_of(first), plan.rate * self.step):
+                if not comp.do_step(self.start_time + first * self.step, plan.rate * self.step):
                     return comp.name
                 comp.pull_outputs()
-                plan.pending[:] = comp.outputs
                 plan.arrival = first + plan.rate
+                if plan.arrival == k + 1:
+                    nxt[plan.start:plan.stop] = comp.outputs
+                    continue
+                plan.pending[:] = comp.outputs
             if plan.arrival == k + 1:
                 nxt[plan.start:plan.stop] = plan.pending
             else:

@@ -45,6 +45,7 @@ class Adapter:
     def __init__(self, slave: Fmi2Slave):
         self.slave = slave
         self.units: list[str] = []
+        self.real_names: dict[int, str] = {}  # value reference -> attribute, for get/set_real
         self.start_time = 0.0
 
     # -- registration -------------------------------------------------------------------------
@@ -55,7 +56,9 @@ class Adapter:
 
     def _real(self, name: str, value: float, unit: str, **attributes) -> None:
         setattr(self.slave, name, float(value))
-        self.slave.register_variable(UnitReal(name, unit=self._unit(unit), **attributes))
+        variable = UnitReal(name, unit=self._unit(unit), **attributes)
+        self.slave.register_variable(variable)
+        self.real_names[variable.value_reference] = name
 
     def add_parameters(self, record_cls, prefix: str = "", defaults=None, describe: str = "") -> None:
         """One FMI parameter per field of the dataclass `record_cls`, named prefix + field."""
@@ -160,7 +163,18 @@ def fmu_class(adapter_cls, **options):
         def to_xml(self, model_options=dict()):
             return self.adapter.describe(Fmi2Slave.to_xml(self, model_options))
 
-        for method in (__init__, setup_experiment, exit_initialization_mode, do_step, to_xml):
+        def get_real(self, vrs):
+            # pythonfmu's version type-checks and goes through a lambda per variable; ours
+            # reads the attributes directly (every variable here is attribute-backed)
+            names = self.adapter.real_names
+            return [getattr(self, names[vr]) for vr in vrs]
+
+        def set_real(self, vrs, values):
+            names = self.adapter.real_names
+            for vr, value in zip(vrs, values):
+                setattr(self, names[vr], value)
+
+        for method in (__init__, setup_experiment, exit_initialization_mode, do_step, to_xml, get_real, set_real):
             setattr(cls, method.__name__, method)
         abc.update_abstractmethods(cls)
         return cls

@@ -1,0 +1,155 @@
+"""`make bench`: speed and memory of the co-simulation, as ratios against baselines measured in
+the same run (absolute numbers depend on the machine, the ratios much less).
+
+1. Wall time per simulated second, Case II, each controller, step 1 ms and 0.1 ms, through the
+   orchestrator (results.csv written), and the monolithic pure-Python loop with the same
+   discretisation (reference.monolithic) at 1 ms. Target: co-simulation <= 2x monolithic.
+2. The master's own overhead per FMU step: the same five FMUs driven by the MasterAlgorithm
+   (no recording) against a hand-written loop of raw ctypes calls (preallocated buffers, one
+   fmi2SetReal / fmi2DoStep / fmi2GetReal per FMU per step, value references resolved once).
+   Target: <= 3 us per FMU step above the raw loop.
+3. Peak resident memory of a 600 s run at 1 ms (a child process). Target: < 200 MB.
+
+Writes bench.md and bench.json into --out and prints the table.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CONTROLLERS = ("ndob", "occ", "dc", "mssmc")
+
+
+def cosim_seconds_per_sim_second(controller: str, step: float, t_end: float) -> float:
+    from orchestrator.run import run_system
+    from orchestrator.scenario import configure
+    system = configure(case=2, controller=controller, step=step, t_end=t_end)
+    with tempfile.TemporaryDirectory() as out:
+        started = time.perf_counter()
+        run_system(system, Path(out), progress=False, plot=False)
+        return (time.perf_counter() - started) / t_end
+
+
+def monolithic_seconds_per_sim_second(controller: str, step: float, t_end: float) -> float:
+    from orchestrator.scenario import configure
+    from reference import models, monolithic
+    system = configure(case=2, controller=controller, step=step, t_end=t_end)
+    teleop = models.teleop(system)
+    started = time.perf_counter()
+    monolithic.simulate(teleop, step, system.n_steps)
+    return (time.perf_counter() - started) / t_end
+
+
+def _master_loop(system, steps: int):
+    from orchestrator.run import build_master
+    master = build_master(system)
+    master.initialize(system.stop_time)
+    started = time.perf_counter()
+    master.run(steps)
+    elapsed = time.perf_counter() - started
+    final = master.history[master.k % master.depth].copy()
+    master.close()
+    return elapsed, final
+
+
+def _raw_loop(system, steps: int):
+    """The same exchange written out by hand: Gauss-Seidel in the system's order, no delays,
+    raw ctypes calls on preallocated buffers."""
+    from orchestrator.run import build_master
+    master = build_master(system)
+    master.initialize(system.stop_time)
+    y = master.history[0].copy()
+    plans = []
+    for plan in master.plans:
+        comp = plan.comp
+        plans.append((comp._dll.fmi2SetReal, comp._dll.fmi2DoStep, comp._dll.fmi2GetReal, comp._c,
+                      comp._vr_in, len(comp.input_names), comp._buf_in, comp._vr_out, len(comp.output_names),
+                      comp._buf_out, list(enumerate(plan.src.tolist())), plan.start))
+    h, t0 = system.step, system.start_time
+    started = time.perf_counter()
+    for k in range(steps):
+        t = t0 + k * h
+        for set_real, do_step, get_real, c, vr_in, n_in, buf_in, vr_out, n_out, buf_out, src, start in plans:
+            for i, j in src:
+                buf_in[i] = y[j]
+            set_real(c, vr_in, n_in, buf_in)
+            do_step(c, t, h, 1)
+            get_real(c, vr_out, n_out, buf_out)
+            y[start:start + n_out] = buf_out
+    elapsed = time.perf_counter() - started
+    master.close()
+    return elapsed, y
+
+
+def master_overhead_us(controller: str, steps: int, repeats: int = 3) -> dict:
+    """(master loop - raw ctypes loop) per FMU step, same FMUs, same exchange, no recording;
+    best of `repeats` for each, alternating, to keep other load on the machine out."""
+    from orchestrator.scenario import configure
+    system = configure(case=2, controller=controller, step=1e-3, t_end=steps * 1e-3)
+    masters, raws = [], []
+    for _ in range(repeats):
+        t_master, final_master = _master_loop(system, steps)
+        t_raw, final_raw = _raw_loop(system, steps)
+        masters.append(t_master)
+        raws.append(t_raw)
+    agree = bool(abs(final_master - final_raw).max() <= 1e-12 * max(1.0, abs(final_raw).max()))
+    n_calls = steps * len(system.components)
+    return {"master_s": min(masters), "raw_s": min(raws), "fmu_steps": n_calls,
+            "overhead_us_per_fmu_step": (min(masters) - min(raws)) / n_calls * 1e6, "same_result": agree}
+
+
+def peak_memory_mb(t_end: float) -> float:
+    code = ("import resource, tempfile, pathlib\n"
+            "from orchestrator.run import run_system\n"
+            "from orchestrator.scenario import configure\n"
+            f"s = configure(case=2, controller='ndob', step=1e-3, t_end={t_end})\n"
+            "with tempfile.TemporaryDirectory() as d:\n"
+            "    run_system(s, pathlib.Path(d), progress=False, plot=False)\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return int(proc.stdout.split()[-1]) / 1024.0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="out/bench")
+    p.add_argument("--t-end", type=float, default=5.0, help="simulated seconds per timing run")
+    p.add_argument("--long", type=float, default=600.0, help="simulated seconds of the memory run")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, report = [], {"machine": {"python": sys.version.split()[0]}}
+    for controller in CONTROLLERS:
+        mono = monolithic_seconds_per_sim_second(controller, 1e-3, args.t_end)
+        co1 = cosim_seconds_per_sim_second(controller, 1e-3, args.t_end)
+        co01 = cosim_seconds_per_sim_second(controller, 1e-4, args.t_end / 5)
+        rows.append({"controller": controller, "cosim_1ms_s_per_s": co1, "cosim_0.1ms_s_per_s": co01,
+                     "monolithic_1ms_s_per_s": mono, "ratio_1ms": co1 / mono})
+        print(f"{controller}: co-sim 1 ms {co1:.3f} s/s, 0.1 ms {co01:.3f} s/s, monolithic {mono:.3f} s/s, "
+              f"ratio {co1 / mono:.2f}", flush=True)
+    overhead = master_overhead_us("ndob", 5000)
+    memory = peak_memory_mb(args.long)
+    report.update(timings=rows, master_overhead=overhead, peak_rss_mb_600s=memory,
+                  targets={"ratio_1ms": 2.0, "overhead_us_per_fmu_step": 3.0, "peak_rss_mb_600s": 200.0})
+    lines = ["# Benchmark (Case II, wall seconds per simulated second)", "",
+             "| controller | co-sim 1 ms | co-sim 0.1 ms | monolithic 1 ms | ratio 1 ms (target <= 2) |",
+             "|---|---|---|---|---|"]
+    lines += [f"| {r['controller']} | {r['cosim_1ms_s_per_s']:.3f} | {r['cosim_0.1ms_s_per_s']:.3f} | "
+              f"{r['monolithic_1ms_s_per_s']:.3f} | {r['ratio_1ms']:.2f} |" for r in rows]
+    lines += ["", f"Master overhead above raw ctypes calls: {overhead['overhead_us_per_fmu_step']:.2f} us per FMU step "
+              f"(target <= 3; master {overhead['master_s']:.3f} s vs raw {overhead['raw_s']:.3f} s for "
+              f"{overhead['fmu_steps']} FMU steps; same result: {overhead['same_result']})",
+              f"Peak RSS of a {args.long:g} s run at 1 ms: {memory:.0f} MB (target < 200)"]
+    (out / "bench.md").write_text("\n".join(lines) + "\n")
+    (out / "bench.json").write_text(json.dumps(report, indent=2) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
