@@ -16,7 +16,7 @@ FMUS := MasterPlant:fmu_master_plant SlavePlant:fmu_slave_plant Operator:fmu_ope
         ControllerDC:fmu_controller_dc ControllerMSSMC:fmu_controller_mssmc
 FMU_FILES := $(foreach f,$(FMUS),$(FMU_DIR)/$(word 1,$(subst :, ,$(f))).fmu)
 
-.PHONY: all install fmus run test bench clean
+.PHONY: all install fmus run test bench readme clean
 
 all: fmus
 
@@ -47,6 +47,10 @@ test: fmus
 
 bench: fmus
 	$(BIN)/python -m benchmarks.run --out $(OUT)/bench
+
+# regenerate the FMU variable tables in README.md from the built FMUs
+readme: fmus
+	$(BIN)/python -m tools.update_readme
 
 clean:
 	rm -rf build $(OUT) .pytest_cache

@@ -89,9 +89,22 @@ def cmd_list(args) -> int:
     return EXIT_OK
 
 
+def variable_table(path: Path) -> str:
+    """The FMU's variables as a Markdown table (the README's tables are these)."""
+    from orchestrator.fmu import describe
+    lines = ["| name | causality | unit | default | description |", "|---|---|---|---|---|"]
+    for v in describe(path).values():
+        start = "" if v.start is None else str(v.start)
+        lines.append(f"| `{v.name}` | {v.causality} | {v.unit} | {start} | {v.description.replace('|', '/')} |")
+    return "\n".join(lines)
+
+
 def cmd_info(args) -> int:
     from orchestrator.fmu import describe
     path = _fmu_path(args.fmu)
+    if args.markdown:
+        print(variable_table(path))
+        return EXIT_OK
     rows = describe(path).values()
     print(f"{path}")
     print(f"{'name':18s} {'causality':10s} {'variability':11s} {'type':8s} {'start':>12s} {'unit':12s} description")
@@ -143,6 +156,7 @@ def parser() -> argparse.ArgumentParser:
     lst.set_defaults(execute=cmd_list)
     info = sub.add_parser("info", help="variables of an FMU")
     info.add_argument("fmu")
+    info.add_argument("--markdown", action="store_true", help="as a Markdown table")
     info.set_defaults(execute=cmd_info)
     sim = sub.add_parser("simulate", help="run one FMU on its own with given inputs")
     sim.add_argument("fmu")

@@ -42,8 +42,9 @@ class ProfileSpec:
     """Flat description of a profile; field names become FMU parameter names after a prefix."""
 
     profile: str = field(default="constant", metadata=_meta("", "profile kind: " + ", ".join(PROFILE_KINDS)))
-    offset: float = field(default=0.0, metadata=_meta("1", "constant offset added to the profile"))
-    amplitude: float = field(default=0.0, metadata=_meta("1", "amplitude (step height for step)"))
+    # "signal": the unit of the profiled signal (N for a force, N.m for a torque), set by the user
+    offset: float = field(default=0.0, metadata=_meta("signal", "constant offset, added to every profile kind"))
+    amplitude: float = field(default=0.0, metadata=_meta("signal", "amplitude (step height for step)"))
     omega: float = field(default=0.0, metadata=_meta("rad/s", "angular frequency (start frequency for chirp/multisine)"))
     omega_end: float = field(default=0.0, metadata=_meta("rad/s", "final angular frequency of chirp/multisine"))
     phase: float = field(default=0.0, metadata=_meta("rad", "phase of sine"))

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.run import _links, check_variables
+from orchestrator.run import _links, check_variables, variable_problems
 from orchestrator.scenario import (SCENARIO_DIR, Connection, InvalidSystem, build_system, configure,
                                    derive_order, load_file, merge, resolve_scenario_path)
 
@@ -138,6 +138,8 @@ to = "b.u"
 [[connections]]
 from = "b.y"
 to = "a.u"
+[record]
+variables = ["a.y", "a.z"]
 """
 
 CHILD = """
@@ -151,8 +153,10 @@ p2 = 8.0
 [components.b.start]
 s = { same_as = "a.p" }
 [[connections]]
-from = "a.y"
-to = "b.u"
+from = "a.z"
+to = "b.v"
+[record]
+variables = ["b.y"]
 """
 
 
@@ -170,8 +174,10 @@ def test_extends_merge_rules(tmp_path):
     # a value replaces a same_as table, a same_as table replaces a value (same_as is a value, not a table)
     assert data["components"]["a"]["start"] == {"p": 1.0, "q": 5.0, "r": 7.0, "p2": 8.0}
     assert data["components"]["b"]["start"] == {"s": {"same_as": "a.p"}}
-    # other values (arrays of tables too) replace
-    assert data["connections"] == [{"from": "a.y", "to": "b.u"}]
+    # arrays of tables ([[connections]]) are appended to the base's, other values (arrays too) replace
+    assert data["connections"] == [{"from": "a.y", "to": "b.u"}, {"from": "b.y", "to": "a.u"},
+                                   {"from": "a.z", "to": "b.v"}]
+    assert data["record"]["variables"] == ["b.y"]
     # fmu_dir is relative to the file that gives it
     assert data["system"]["fmu_dir"] == str((tmp_path / "base" / "fmus").resolve())
 
@@ -179,6 +185,7 @@ def test_extends_merge_rules(tmp_path):
     assert system.component("b").start == {"s": 1.0}
     assert system.component("a").fmu == (tmp_path / "base" / "fmus" / "A.fmu").resolve()
     assert system.n_steps == 8
+    assert [c.label for c in system.connections] == ["a.y -> b.u", "b.y -> a.u", "a.z -> b.v"]
 
 
 def test_fmu_dir_of_the_child_is_relative_to_the_child(tmp_path):
@@ -187,12 +194,13 @@ def test_fmu_dir_of_the_child_is_relative_to_the_child(tmp_path):
     assert load_file(child)["system"]["fmu_dir"] == str((tmp_path / "child" / "mine").resolve())
 
 
-def test_merge_does_not_modify_its_arguments():
-    base = {"t": {"a": 1, "u": {"b": 2}}, "l": [1]}
-    over = {"t": {"u": {"c": 3}}, "l": [2]}
-    before = copy.deepcopy(base)
-    assert merge(base, over) == {"t": {"a": 1, "u": {"b": 2, "c": 3}}, "l": [2]}
-    assert base == before
+def test_merge_rules_and_arguments_untouched():
+    base = {"t": {"a": 1, "u": {"b": 2}}, "l": [1], "tables": [{"x": 1}], "s": {"same_as": "i.v"}}
+    over = {"t": {"u": {"c": 3}}, "l": [2], "tables": [{"x": 2}], "s": {"same_as": "j.w"}}
+    before, over_before = copy.deepcopy(base), copy.deepcopy(over)
+    assert merge(base, over) == {"t": {"a": 1, "u": {"b": 2, "c": 3}}, "l": [2], "tables": [{"x": 1}, {"x": 2}],
+                                 "s": {"same_as": "j.w"}}
+    assert base == before and over == over_before
 
 
 def test_extends_loop_is_reported(tmp_path):
@@ -423,8 +431,10 @@ def test_no_scenario_and_no_case():
 @pytest.mark.parametrize("case", [1, 2])
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_the_shipped_systems_pass_the_variable_checks(case, controller):
-    described = check_variables(configure(case=case, controller=controller))
-    assert set(described) == {"operator", "master", "slave", "environment", "controller"}
+    system = configure(case=case, controller=controller)
+    assert variable_problems(system) == []
+    check_variables(system)                       # does not raise
+    configure(case=case, controller=controller, check=variable_problems)
 
 
 def _replace_connection(data, old_from, old_to, new_from, new_to):
@@ -458,9 +468,21 @@ def test_every_variable_problem_is_reported_together():
     problem_with(problems, "components.operator.start.fr_profile", "String")
     problem_with(problems, "components.controller.start.knows_f_r_dot", "Boolean")
     problem_with(problems, "components.environment.start.k", "Real")
+    # the controller's k_e is { same_as = "environment.k" }: it gets the same wrong value
+    problem_with(problems, "components.controller.start.k_e", "Real")
     problem_with(problems, "components.master.start.d_count", "Integer")
     problem_with(problems, "record", "master.tau", "only outputs")
-    assert len(problems) == 10
+    assert len(problems) == 11
+
+
+@needs_fmus
+def test_configure_reports_structural_and_variable_problems_together():
+    problems = invalid(configure, case=1, controller_step=0.0025, sets=("master.bogus=1.0", "slave.q=0.0"),
+                       check=variable_problems)
+    problem_with(problems, "controller_step = 0.0025")
+    problem_with(problems, "master has no variable 'bogus'")
+    problem_with(problems, "components.slave.start.q", "cannot be given a start value")
+    assert len(problems) == 3
 
 
 @needs_fmus
@@ -470,3 +492,29 @@ def test_an_unconnected_input_with_a_start_value_is_fine():
     problem_with(invalid(check_variables, build_system(copy.deepcopy(data))), "operator.xd", "not connected")
     data["components"]["operator"]["start"]["xd"] = 0.0
     check_variables(build_system(data))
+
+
+# -- structural problems that are not reported (bugs) -------------------------------------------
+@pytest.mark.xfail(strict=True, reason=(
+    "scenario.py build_system: system.order is checked for unknown and missing instances but not for "
+    "repeats, so order = [master, master, ...] is accepted; run.build_master would then create and step "
+    "two FMU instances named 'master' (the master algorithm's history columns collide by name)"))
+def test_an_instance_repeated_in_the_order_is_reported():
+    data = case_data(1)
+    data["system"]["order"] = ["master", "master", "slave", "operator", "environment", "controller"]
+    with pytest.raises(InvalidSystem) as err:
+        build_system(data)
+    problem_with(err.value.problems, "system.order", "master")
+
+
+@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
+    "scenario.py build_system: divergence.limit / divergence.limits are converted with a bare float() "
+    "when the System is made, so a non-number raises ValueError ('could not convert string to float') "
+    "instead of being one of the problems of an InvalidSystem"))
+def test_a_non_numeric_divergence_limit_is_a_reported_problem():
+    data = case_data(1)
+    data["divergence"]["limit"] = "big"
+    data["system"]["coupling"] = "newton"             # reported with it, not instead of it
+    problems = invalid(build_system, data)
+    problem_with(problems, "divergence.limit", "'big'")
+    problem_with(problems, "system.coupling")

@@ -60,8 +60,10 @@ class Adapter:
         self.slave.register_variable(variable)
         self.real_names[variable.value_reference] = name
 
-    def add_parameters(self, record_cls, prefix: str = "", defaults=None, describe: str = "") -> None:
-        """One FMI parameter per field of the dataclass `record_cls`, named prefix + field."""
+    def add_parameters(self, record_cls, prefix: str = "", defaults=None, describe: str = "",
+                       signal_unit: str = "") -> None:
+        """One FMI parameter per field of the dataclass `record_cls`, named prefix + field;
+        fields whose unit is "signal" get `signal_unit`."""
         for f in fields(record_cls):
             name = prefix + f.name
             value = getattr(defaults, f.name) if defaults is not None else _field_default(f)
@@ -77,7 +79,8 @@ class Adapter:
                 setattr(self.slave, name, value)
                 self.slave.register_variable(String(name, **common))
             else:
-                self._real(name, value, f.metadata.get("unit", ""), **common)
+                unit = f.metadata.get("unit", "")
+                self._real(name, value, signal_unit if unit == "signal" else unit, **common)
 
     def add_parameter(self, name: str, value: float, unit: str, description: str) -> None:
         self._real(name, value, unit, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,

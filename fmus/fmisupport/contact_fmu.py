@@ -14,7 +14,7 @@ class ContactAdapter(Adapter):
     def __init__(self, slave, impedance: ImpedanceParams, force: ProfileSpec):
         super().__init__(slave)
         self.add_parameters(ImpedanceParams, "", impedance)
-        self.add_parameters(ProfileSpec, "fr_", force, "exogenous force f_r(t) [N]: ")
+        self.add_parameters(ProfileSpec, "fr_", force, "exogenous force f_r(t): ", "N")
         self.add_input("x", "m", "end-effector position of the robot in contact")
         self.add_input("xd", "m/s", "end-effector velocity of the robot in contact")
         self.add_output("f", "N", "interaction force on the robot")

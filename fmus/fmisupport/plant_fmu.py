@@ -15,7 +15,7 @@ class PlantAdapter(Adapter):
         self.add_parameter("q0", q0, "rad", "initial joint angle q(0)")
         self.add_parameter("qd0", 0.0, "rad/s", "initial joint velocity q'(0)")
         self.add_parameter("h_int", 1e-4, "s", "largest internal RK4 step (independent of the communication step)")
-        self.add_parameters(ProfileSpec, "d_", CASE1_DISTURBANCE, "disturbance torque d(t) [N.m]: ")
+        self.add_parameters(ProfileSpec, "d_", CASE1_DISTURBANCE, "disturbance torque d(t): ", "N.m")
         self.add_input("tau", "N.m", "control torque")
         self.add_input("f_ext", "N", "interaction force at the end effector (f_h on the master, f_e on the slave)")
         self.add_output("q", "rad", "joint angle")
