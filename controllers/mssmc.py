@@ -32,6 +32,9 @@ class MSSMCGains:
 
 class MSSMC(Law):
     name = "mssmc"
+
+    def __init__(self, model, gains: MSSMCGains = MSSMCGains()):
+        super().__init__(model, gains)
     state_names = ("x_X0", "xd_X0", "xd_F0", "int_x_X", "int_f_F")
     estimates = (("m/s", "integrated position sliding variable S_X = int sigma_X"),
                  ("m/s", "integrated force sliding variable S_F = int sigma_F"))

@@ -42,6 +42,9 @@ class NDOBGains:
 
 class NDOB(Law):
     name = "ndob"
+
+    def __init__(self, model, gains: NDOBGains = NDOBGains()):
+        super().__init__(model, gains)
     state_names = ("z_1", "z_2")
     estimates = (("m/s2", "NDOB1 estimate d_1^ of the position-channel disturbance"),
                  ("N/s", "NDOB2 estimate d_2^ of the force-channel disturbance"))

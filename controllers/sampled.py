@@ -38,8 +38,8 @@ def hold_advance(decay: tuple[float, ...], xc: tuple[float, ...], forcing: tuple
         if lam == 0.0:
             out.append(x + dt * r)
         else:
-            e = math.exp(-lam * dt)
-            out.append(e * x + (1.0 - e) / lam * r)
+            # expm1: exact to rounding also when lam * dt is tiny
+            out.append(math.exp(-lam * dt) * x - math.expm1(-lam * dt) / lam * r)
     return tuple(out)
 
 

@@ -32,13 +32,16 @@ def _system_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fmu-dir", help=f"folder of the FMUs (default: the scenario's, {DEFAULT_FMU_DIR})")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
                    help="start value of a parameter or input, repeatable")
+    p.add_argument("--record-every", type=int, metavar="N", help="write every N-th step to results.csv")
+    p.add_argument("--window", dest="windows", action="append", default=[], metavar="T0:T1",
+                   help="extra metrics window (T0, T1] in seconds, repeatable")
 
 
 def _configure(args):
     from orchestrator.run import variable_problems
     return configure(args.scenario, args.case, args.controller, args.placement, args.step, args.controller_step,
                      args.delay, args.delay_fwd, args.delay_bwd, args.coupling, args.t_end, args.fmu_dir,
-                     tuple(args.sets), check=variable_problems)
+                     tuple(args.sets), tuple(args.windows), args.record_every, check=variable_problems)
 
 
 def cmd_run(args) -> int:

@@ -1,9 +1,11 @@
 """Observers of a run: streaming CSV recording, derived signals, metrics and divergence.
 
-Rows are buffered in fixed-size blocks; each full block is written to results.csv and folded
-into the metrics, so memory does not grow with the run length.
+Rows are buffered in fixed-size blocks; each full block is written to results.csv (every
+`every`-th row) and folded into the metrics (every row), so memory does not grow with the run
+length.
 
-Metrics of a signal s over a window (t0, t1] (the whole run includes t0 itself):
+Metrics of a signal s over a window (t0, t1]; a window that starts at the start time also
+includes that first sample (so the whole run does):
   rms            sqrt(mean s^2) over the communication points in the window
   max_abs        max |s|
   final_abs      mean |s| over the last `final_window` seconds of the window
@@ -80,7 +82,8 @@ class Recorder:
 
     def __init__(self, columns: list[str], record: list[str], signals: dict[str, dict[str, float]],
                  metrics, start_time: float, stop_time: float, step: float,
-                 limit: float = math.inf, limits: dict[str, float] | None = None, csv_path: Path | None = None):
+                 limit: float = math.inf, limits: dict[str, float] | None = None, csv_path: Path | None = None,
+                 every: int = 1):
         index = {name: i for i, name in enumerate(columns)}
         self.record = list(record)
         self.record_idx = np.array([index[n] for n in self.record], dtype=np.intp)
@@ -103,6 +106,7 @@ class Recorder:
         for name in metrics.signals:
             band = metrics.bands.get(name)
             self.stats[name] = {w: _Stats(a, b, inc, band, b - metrics.final_window) for w, a, b, inc in windows}
+        self.every = every  # write every `every`-th row to the CSV; metrics see every row
         self.csv = None
         if csv_path is not None:
             self.csv = open(csv_path, "w")
@@ -135,7 +139,8 @@ class Recorder:
         t, values = data[:, 0], data[:, 1:]
         signals = values @ self.coef if self.signal_names else np.zeros((len(t), 0))
         if self.csv is not None:
-            np.savetxt(self.csv, np.hstack([data, signals]), delimiter=",", fmt="%.17g")
+            keep = (np.arange(self.rows, self.rows + len(t)) % self.every) == 0
+            np.savetxt(self.csv, np.hstack([data, signals])[keep], delimiter=",", fmt="%.17g")
         for j, name in enumerate(self.signal_names):
             for stats in self.stats.get(name, {}).values():
                 stats.add(t, signals[:, j])

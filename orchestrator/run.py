@@ -57,9 +57,9 @@ def variable_problems(system: System) -> list[str]:
     for c in system.connections:
         src, dst = var(c.source, c.output, c.label), var(c.target, c.input, c.label)
         if src is not None and src.causality != "output":
-            problems.append(f"{c.label}: {c.source}.{c.output} is a {src.causality}, not an output")
+            problems.append(f"{c.label}: {c.source}.{c.output} is {_a(src.causality)}, not an output")
         if dst is not None and dst.causality != "input":
-            kind = "output wired to output" if dst.causality == "output" else f"target is a {dst.causality}"
+            kind = "output wired to output" if dst.causality == "output" else f"target is {_a(dst.causality)}"
             problems.append(f"{c.label}: {kind}: {c.target}.{c.input} is not an input")
         if src is not None and dst is not None and (src.type, dst.type) != ("Real", "Real"):
             problems.append(f"{c.label}: only Real connections are supported ({src.type} -> {dst.type})")
@@ -70,7 +70,7 @@ def variable_problems(system: System) -> list[str]:
             if v is None:
                 continue
             if v.causality not in ("parameter", "input"):
-                problems.append(f"components.{comp.name}.start.{name}: a {v.causality} cannot be given a start value")
+                problems.append(f"components.{comp.name}.start.{name}: {_a(v.causality)} cannot be given a start value")
             elif isinstance(value, bool) != (v.type == "Boolean") or not isinstance(value, TYPES.get(v.type, object)):
                 problems.append(f"components.{comp.name}.start.{name} = {value!r}: expected a {v.type} value")
         for name, v in described.get(comp.name, {}).items():
@@ -80,8 +80,12 @@ def variable_problems(system: System) -> list[str]:
         inst, _, name = ref.partition(".")
         v = var(inst, name, "record")
         if v is not None and v.causality != "output":
-            problems.append(f"record: {ref} is a {v.causality}; only outputs can be recorded")
+            problems.append(f"record: {ref} is {_a(v.causality)}; only outputs can be recorded")
     return problems
+
+
+def _a(word: str) -> str:
+    return ("an " if word[0] in "aeiou" else "a ") + word
 
 
 def recorded_variables(system: System) -> list[str]:
@@ -168,7 +172,8 @@ def run_system(system: System, out_dir: Path | None = None, progress: bool | Non
     master = build_master(system)
     recorder = Recorder(master.names, recorded_variables(system), system.signals, system.metrics,
                         system.start_time, system.stop_time, system.step, system.divergence_limit,
-                        system.divergence_limits, out_dir / "results.csv" if out_dir else None)
+                        system.divergence_limits, out_dir / "results.csv" if out_dir else None,
+                        system.record_every)
     started = wallclock.perf_counter()
     status, extra, error = "completed", {}, None
     bar = _progress(system, progress)

@@ -76,6 +76,7 @@ class System:
     step: float
     channel: dict[str, float]
     record: tuple[str, ...]
+    record_every: int                  # results.csv keeps every n-th step (metrics use all)
     signals: dict[str, dict[str, float]]
     metrics: MetricsSpec
     divergence_limit: float
@@ -127,7 +128,7 @@ def load_file(path: Path, _seen: tuple = ()) -> dict:
     parent = data.pop("extends", None)
     if parent is not None:
         data = merge(load_file(path.parent / parent, _seen + (path,)), data)
-    data.setdefault("system", {}).setdefault("source", str(path))
+    data.setdefault("system", {})["source"] = str(path)  # the file asked for, not its base
     return data
 
 
@@ -301,6 +302,9 @@ def build_system(data: dict, check=None, problems: list[str] | None = None) -> S
             problems.append(f"system.order names unknown instances: {', '.join(unknown)}")
         if missing:
             problems.append(f"system.order misses instances: {', '.join(missing)}")
+        repeated = sorted({o for o in order if order.count(o) > 1})
+        if repeated:
+            problems.append(f"system.order names instances more than once: {', '.join(repeated)}")
 
     signals = {}
     for name, terms in data.get("signals", {}).items():
@@ -312,6 +316,10 @@ def build_system(data: dict, check=None, problems: list[str] | None = None) -> S
             signals[name][ref] = _number(problems, f"signals.{name}.{ref}", coef, 0.0)
 
     record = tuple(data.get("record", {}).get("variables", []))
+    every = data.get("record", {}).get("every", 1)
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        problems.append(f"record.every = {every!r}: expected a whole number >= 1 of steps")
+        every = 1
     for ref in record:
         parts = _split(problems, "record.variables", ref)
         if parts and parts[0] not in by_name:
@@ -333,6 +341,10 @@ def build_system(data: dict, check=None, problems: list[str] | None = None) -> S
                           _number(problems, "metrics.final_window", mraw.get("final_window"), 0.5, positive=True),
                           tuple(windows))
     div = data.get("divergence", {})
+    limit = _number(problems, "divergence.limit", div.get("limit"), math.inf, positive=True) \
+        if "limit" in div else math.inf
+    limits = {k: _number(problems, f"divergence.limits.{k}", v, math.inf, positive=True)
+              for k, v in div.get("limits", {}).items()}
     for plot in data.get("plot", []):
         for name in plot.get("signals", []):
             if name not in signals and name not in record:
@@ -340,9 +352,9 @@ def build_system(data: dict, check=None, problems: list[str] | None = None) -> S
     system = System(
         source=sysd.get("source", ""), description=sysd.get("description", ""),
         components=tuple(components), connections=tuple(connections), coupling=coupling, order=tuple(order),
-        start_time=start_time, stop_time=stop_time, step=step, channel=delays, record=record, signals=signals,
-        metrics=metrics, divergence_limit=float(div.get("limit", math.inf)),
-        divergence_limits={k: float(v) for k, v in div.get("limits", {}).items()},
+        start_time=start_time, stop_time=stop_time, step=step, channel=delays, record=record,
+        record_every=every, signals=signals,
+        metrics=metrics, divergence_limit=limit, divergence_limits=limits,
         plots=tuple(data.get("plot", [])), labels=dict(data.get("labels", {})),
     )
     if check is not None:
@@ -373,11 +385,13 @@ def configure(scenario: str | None = None, case: int | None = None, controller: 
               placement: str | None = None, step: float | None = None, controller_step: float | None = None,
               delay: float | None = None, delay_fwd: float | None = None, delay_bwd: float | None = None,
               coupling: str | None = None, t_end: float | None = None, fmu_dir: str | None = None,
-              sets: tuple[str, ...] = (), check=None) -> System:
+              sets: tuple[str, ...] = (), windows: tuple[str, ...] = (), record_every: int | None = None,
+              check=None) -> System:
     """The System of a scenario file (or of the shipped `case{N}.toml`) with overrides applied.
 
     Each keyword maps to one flag of `teleop run`; `sets` are "instance.variable=value" start
-    values, the value read as a TOML literal (a bare word is a string). `check` as in
+    values, the value read as a TOML literal (a bare word is a string); `windows` are extra
+    metric windows "T0:T1" (the interval (T0, T1]). `check` as in
     build_system; every problem is reported in one InvalidSystem.
     """
     if scenario is None:
@@ -435,4 +449,15 @@ def configure(scenario: str | None = None, case: int | None = None, controller: 
         except tomllib.TOMLDecodeError:
             value = text
         data = set_dotted(data, f"components.{inst}.start.{var}", value)
+    if record_every is not None:
+        data = set_dotted(data, "record.every", record_every)
+    extra = []
+    for item in windows:
+        try:
+            a, b = (float(v) for v in item.split(":"))
+            extra.append([a, b])
+        except ValueError:
+            problems.append(f"--window {item!r}: expected T0:T1 in seconds, e.g. 2:4.5")
+    if extra:
+        data = set_dotted(data, "metrics.windows", list(data.get("metrics", {}).get("windows", [])) + extra)
     return build_system(data, check, problems)

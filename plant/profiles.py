@@ -16,8 +16,9 @@ Kinds (T = time, all angles in rad):
                     [0, duration] (phi' = omega + (omega_end - omega) t / duration), then holds
                     the final frequency
     multisine       s = offset + amplitude / sqrt(count) * sum_k sin(w_k t + p_k), count
-                    log-spaced frequencies w_k from omega to omega_end, Schroeder phases p_k
-                    (low crest factor, for frequency-response identification)
+                    log-spaced frequencies w_k from omega to omega_end, phases
+                    p_k = -pi k (k + 1) / count (Schroeder's formula; it minimises the crest
+                    factor only on a harmonic grid, not on these log-spaced frequencies)
     table           piecewise-linear interpolation of (time, value) rows read from a CSV file;
                     s' is the slope of the current segment; constant outside the table
 """
@@ -155,7 +156,7 @@ def multisine_frequencies(w0: float, w1: float, count: int) -> list[float]:
 
 def _multisine(c: float, a: float, w0: float, w1: float, count: int) -> Profile:
     freqs = multisine_frequencies(w0, w1, count)
-    phases = [-math.pi * k * (k + 1) / count for k in range(count)]  # Schroeder phases
+    phases = [-math.pi * k * (k + 1) / count for k in range(count)]  # Schroeder's formula (see docstring)
     gain = a / math.sqrt(count)
     terms = list(zip(freqs, phases))
 

@@ -66,7 +66,7 @@ def test_unstable_delay_is_reported_as_diverged_not_as_a_crash(tmp_path):
     (["--t-end", 0.0105], "a whole number of steps"),
     (["--fmu-dir", "/nonexistent"], "does not exist (build the FMUs with `make fmus`)"),
     (["--set", "master.nosuch=1"], "master has no variable 'nosuch'"),
-    (["--set", "master.x=1"], "a output cannot be given a start value"),
+    (["--set", "master.x=1"], "an output cannot be given a start value"),
 ])
 def test_invalid_systems_exit_3_with_a_message(args, needle, tmp_path):
     proc = teleop("run", "--case", 1, *args, "--out", tmp_path / "x")
@@ -139,3 +139,14 @@ def test_simulate_one_fmu_with_constant_and_csv_inputs(tmp_path):
     assert last["q"] == pytest.approx(exact, rel=0.05)
     bad = teleop("simulate", "MasterPlant", "--input", "bogus=1")
     assert bad.returncode == 3 and "not an input of this FMU" in bad.stderr
+
+
+def test_user_windows_add_metrics(tmp_path):
+    out = tmp_path / "w"
+    proc = teleop("run", "--case", 1, "--t-end", 1, "--window", "0:0.5", "--window", "0.5:1", "--out", out, "--no-plot")
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / "summary.json").read_text())["metrics"]["e_P"]
+    assert set(metrics) == {"run", "0-0.5", "0.5-1"}
+    assert metrics["run"]["max_abs"] == max(metrics["0-0.5"]["max_abs"], metrics["0.5-1"]["max_abs"])
+    bad = teleop("run", "--case", 1, "--window", "1-2")
+    assert bad.returncode == 3 and "expected T0:T1" in bad.stderr

@@ -97,6 +97,25 @@ def test_initial_output_before_first_arrival_is_not_zero_history(coupling):
     assert got[0] == 3.0
 
 
+def g(j: int) -> float:
+    return -500.0 - 3.0 * j
+
+
+@pytest.mark.parametrize("coupling", COUPLINGS)
+def test_inputs_of_one_component_from_different_rows(coupling):
+    """One receiver, three inputs read from three different rows: a fresh one (sender earlier),
+    a delayed one, and one from a sender later in the order; links given in another order than
+    the inputs, so each input must get its own link."""
+    a, sink, b = Source("a", f, H), Sink("sink", inputs=("u", "v", "w")), Source("b", g, H)
+    links = [Link("b", "y", "sink", "w"), Link("a", "y", "sink", "v", 3), Link("a", "y", "sink", "u")]
+    simulate([a, sink, b], links, 10, coupling)
+    fresh = 1 if coupling == "gauss-seidel" else 0     # a is before sink, b after it
+    # initialization reads what is published so far: a's initial output (what w gets from b, not yet
+    # initialized, the contract leaves open)
+    assert sink.init_inputs.tolist()[:2] == [f(0), f(0)]
+    assert [u for _, u in sink.received] == [(f(k + fresh), f(max(0, k + fresh - 3)), g(k)) for k in range(10)]
+
+
 # -- coupling: one step per link (jacobi), none / one per link (gauss-seidel) -----------------
 def chain(n, reverse=False):
     """src -> p1 -> ... -> pn: n links of pass-throughs."""

@@ -173,6 +173,13 @@ def test_substeps_no_step_longer_than_max_step_and_minimal():
             assert interval / (n - 1) > max_step
 
 
+def test_substeps_just_above_a_multiple_adds_a_step():
+    # an interval a relative 1e-10 longer than k max_step does not fit in k steps
+    for max_step in (1e-3, 0.1, 1 / 3):
+        for k in (1, 3, 10, 1000):
+            assert substeps(k * max_step * (1 + 1e-10), max_step) == k + 1, (k, max_step)
+
+
 def test_substeps_at_least_one_step():
     assert substeps(0.0, 1e-3) == 1
     assert substeps(1e-9, 1e-3) == 1
@@ -270,7 +277,8 @@ def test_interaction_force_properties():
     assert interaction_force(p, 3.0, 0.01, 0.0) == 3.0
     # linear in x and xd with slopes -k and -b
     assert interaction_force(p, 0.0, 0.02, 0.0) - interaction_force(p, 0.0, 0.01, 0.0) == pytest.approx(-1.0, rel=1e-12)
-    assert interaction_force(p, 0.0, 0.01, 0.5) - interaction_force(p, 0.0, 0.01, 0.0) == pytest.approx(-100.0, rel=1e-15)
+    slope_xd = interaction_force(p, 0.0, 0.01, 0.5) - interaction_force(p, 0.0, 0.01, 0.0)
+    assert slope_xd == pytest.approx(-100.0, rel=1e-15)
 
 
 @pytest.mark.parametrize("kwargs,name", [({"b": -1.0}, "b"), ({"k": -0.1}, "k"),

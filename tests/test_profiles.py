@@ -190,6 +190,10 @@ def test_multisine_value_mean_square_and_crest_factor():
     n, dt = 100_000, 0.01
     v = np.array([p.value(i * dt) for i in range(n)]) - c
     gain = a / math.sqrt(N)
+    # the documented formula: Schroeder phases p_k = -pi k (k + 1) / N, k = 0..N-1
+    for t in (0.0, 0.37, 2.0, 13.1):
+        expected = c + gain * sum(math.sin(wk * t - math.pi * k * (k + 1) / N) for k, wk in enumerate(freqs))
+        assert p.value(t) == pytest.approx(expected, rel=1e-13, abs=1e-13)
     mean_bound = sum(gain * _grid_avg_cos_bound(wk, n, dt) for wk in freqs)
     ms_bound = _mean_square_bound(freqs, gain, n, dt)
     # mean = offset, mean square = a^2 / 2 (Parseval, distinct frequencies), so rms = a / sqrt(2)
@@ -203,24 +207,6 @@ def test_multisine_value_mean_square_and_crest_factor():
     # derivative: FD; |s'''| <= gain * sum w_k^3
     assert_derivative_matches_fd(p, [0.0, 0.4, 1.3, 2.7, 5.5, 11.0], gain * sum(wk ** 3 for wk in freqs),
                                  gain * N, w1)
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "multisine docstring claims Schroeder phases give a low crest factor; the Schroeder formula "
-    "p_k = -pi k (k+1) / N is designed for a linearly spaced harmonic grid, and with the "
-    "log-spaced frequencies used here it yields a higher crest factor than trivial zero phases "
-    "(N = 32, 1..20 rad/s, window [0, 60] s: ~4.7 vs ~4.4)"))
-def test_multisine_schroeder_phases_beat_zero_phases():
-    a, w0, w1, N = 1.0, 1.0, 20.0, 32
-    p = make_profile(ProfileSpec("multisine", amplitude=a, omega=w0, omega_end=w1, count=N))
-    ts = np.arange(0.0, 60.0, 0.005)
-    v = np.array([p.value(t) for t in ts])
-    zero_phase = (a / math.sqrt(N)) * np.sin(np.outer(ts, multisine_frequencies(w0, w1, N))).sum(axis=1)
-
-    def crest(x):
-        return np.abs(x).max() / math.sqrt(np.mean(x ** 2))
-
-    assert crest(v) < crest(zero_phase)
 
 
 def _write_table(tmp_path, text, name="table.csv"):

@@ -18,7 +18,6 @@ from orchestrator.scenario import (SCENARIO_DIR, Connection, InvalidSystem, buil
 
 FMU_DIR = SCENARIO_DIR.parent / "build" / "fmus"
 CONTROLLERS = ("ndob", "occ", "dc", "mssmc")
-needs_fmus = pytest.mark.skipif(not (FMU_DIR / "MasterPlant.fmu").is_file(), reason="run `make fmus` first")
 
 
 def problem_with(problems: list[str], *parts: str) -> str:
@@ -210,11 +209,6 @@ def test_extends_loop_is_reported(tmp_path):
     problem_with(problems, "loops back")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "scenario.py:122: load_file sets system.source in the *parent's* data first (recursive call) and "
-    "merge keeps it, so the setdefault for the child is a no-op: every case file reports "
-    "source = teleop.toml. cli.py:46 then names the default output folder out/teleop for both cases "
-    "and summary.json 'scenario' names the wrong file"))
 def test_source_names_the_scenario_file_asked_for():
     assert Path(configure(case=1).source).name == "case1.toml"
     assert Path(configure(case=2).source).name == "case2.toml"
@@ -427,7 +421,6 @@ def test_no_scenario_and_no_case():
 
 
 # -- variable-level checks against the real FMUs ------------------------------------------------
-@needs_fmus
 @pytest.mark.parametrize("case", [1, 2])
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_the_shipped_systems_pass_the_variable_checks(case, controller):
@@ -445,7 +438,6 @@ def _replace_connection(data, old_from, old_to, new_from, new_to):
     raise AssertionError(f"no connection {old_from} -> {old_to}")
 
 
-@needs_fmus
 def test_every_variable_problem_is_reported_together():
     data = case_data(1)
     _replace_connection(data, "master.xd", "operator.xd", "master.xd", "operator.f")    # output -> output
@@ -475,7 +467,6 @@ def test_every_variable_problem_is_reported_together():
     assert len(problems) == 11
 
 
-@needs_fmus
 def test_configure_reports_structural_and_variable_problems_together():
     problems = invalid(configure, case=1, controller_step=0.0025, sets=("master.bogus=1.0", "slave.q=0.0"),
                        check=variable_problems)
@@ -485,7 +476,6 @@ def test_configure_reports_structural_and_variable_problems_together():
     assert len(problems) == 3
 
 
-@needs_fmus
 def test_an_unconnected_input_with_a_start_value_is_fine():
     data = case_data(1)
     data["connections"] = [c for c in data["connections"] if c["to"] != "operator.xd"]
@@ -494,11 +484,7 @@ def test_an_unconnected_input_with_a_start_value_is_fine():
     check_variables(build_system(data))
 
 
-# -- structural problems that are not reported (bugs) -------------------------------------------
-@pytest.mark.xfail(strict=True, reason=(
-    "scenario.py build_system: system.order is checked for unknown and missing instances but not for "
-    "repeats, so order = [master, master, ...] is accepted; run.build_master would then create and step "
-    "two FMU instances named 'master' (the master algorithm's history columns collide by name)"))
+# -- structural problems found by review, now reported ------------------------------------------
 def test_an_instance_repeated_in_the_order_is_reported():
     data = case_data(1)
     data["system"]["order"] = ["master", "master", "slave", "operator", "environment", "controller"]
@@ -507,10 +493,6 @@ def test_an_instance_repeated_in_the_order_is_reported():
     problem_with(err.value.problems, "system.order", "master")
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason=(
-    "scenario.py build_system: divergence.limit / divergence.limits are converted with a bare float() "
-    "when the System is made, so a non-number raises ValueError ('could not convert string to float') "
-    "instead of being one of the problems of an InvalidSystem"))
 def test_a_non_numeric_divergence_limit_is_a_reported_problem():
     data = case_data(1)
     data["divergence"]["limit"] = "big"

@@ -1,0 +1,1 @@
+"""Studies built on the co-simulation: the paper reproduction (and, later, sweeps)."""

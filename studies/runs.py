@@ -1,0 +1,76 @@
+"""Batches of co-simulation runs in parallel worker processes.
+
+Each run is a co-simulation of the FMUs through the orchestrator, in its own process (a fresh
+interpreter per task: pythonfmu FMUs share one interpreter per process). A run writes its
+folder (results.csv decimated to `record_every`, summary.json) and returns the summary and
+the series the studies need.
+"""
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+SERIES = ("time", "master.x", "slave.x", "operator.f", "environment.f", "e_P", "e_F", "minus_beta_f_e")
+
+
+@dataclass(frozen=True)
+class Job:
+    key: str                      # unique name, also the run folder
+    case: int
+    controller: str
+    step: float
+    sets: tuple[str, ...] = ()
+    record_every: int = 1
+    reference: bool = False       # also solve the continuous-time reference on the recorded grid
+    literal_slave_coriolis: bool = False
+    t_end: float | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def execute(job: Job, out: str) -> dict:
+    """Worker: one co-simulation (and its reference). Returns plain data only."""
+    from orchestrator.results import read_results
+    from orchestrator.run import run_system
+    from orchestrator.scenario import configure
+
+    system = configure(case=job.case, controller=job.controller, step=job.step, sets=job.sets,
+                       record_every=job.record_every, t_end=job.t_end)
+    folder = Path(out) / job.key
+    result = run_system(system, folder, progress=False, plot=False)
+    data = read_results(folder / "results.csv")
+    series = {name: data[name] for name in SERIES}
+    reply = {"job": job, "summary": result.summary, "status": result.status, "series": series}
+    if job.reference or job.literal_slave_coriolis:
+        from reference import continuous, models
+        ref = continuous.simulate(models.teleop(system), series["time"], breakpoints=(2.0, 4.5),
+                                  literal_slave_coriolis=job.literal_slave_coriolis)
+        reply["reference"] = {"time": ref[:, 0], "master.x": ref[:, 1], "slave.x": ref[:, 2], "operator.f": ref[:, 3],
+                              "environment.f": ref[:, 4], "e_P": ref[:, 7], "e_F": ref[:, 8]}
+    return reply
+
+
+def run_all(jobs: list[Job], out: Path, workers: int | None = None, progress: bool = True) -> dict[str, dict]:
+    """Run every job; a failing job is recorded with its error and does not stop the others."""
+    workers = workers or os.cpu_count() or 1
+    results: dict[str, dict] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), unit="run", desc="co-simulations")
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, max_tasks_per_child=1) as pool:
+        futures = {pool.submit(execute, job, str(out)): job for job in jobs}
+        for future in as_completed(futures):
+            job = futures[future]
+            try:
+                results[job.key] = future.result()
+            except Exception as err:  # recorded, reported, never silent
+                results[job.key] = {"job": job, "status": "failed", "error": f"{type(err).__name__}: {err}"}
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    return results
