@@ -174,8 +174,8 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
-    args = parser().parse_args(argv)
+def main(argv=None, command_parser: argparse.ArgumentParser | None = None) -> int:
+    args = (command_parser or parser()).parse_args(argv)
     try:
         return args.execute(args)
     except InvalidSystem as err:

@@ -72,6 +72,8 @@ class Run:
 
     def final(self, signal: str, window: str = "run") -> float:
         mask = self._mask(window)
+        if not mask.any():  # the run ended (diverged) before the window
+            return math.inf
         t_last = self.t[mask][-1]
         sel = mask & (self.t >= t_last - FINAL_WINDOW + 1e-12)
         e = self.abs(signal)[sel]
@@ -110,7 +112,7 @@ def bounded(run: Run, signal: str, window: str):
 
 
 def diverges(run: Run, signal: str):
-    early = float(np.max(run.abs(signal)[run.t <= 4.5]))
+    early = float(np.max(run.abs(signal)[run.t <= 4.5], initial=0.0))
     late = float(np.max(run.abs(signal)[run.t >= run.t_end - 1.0]))
     growth = math.inf if run.diverged else (late / early if early > 0 else math.inf)
     return growth / GROWTH, {"diverged_run": run.diverged, "growth_last_1s_vs_t<=4.5": _fmt(growth)}

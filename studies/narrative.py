@@ -81,8 +81,17 @@ def render(report, verdicts, by_step, readings, main, figures) -> str:
     ]
     lines += [f"| {r['case']} | {r['controller']} | {r['rms_e_P_rel_diff']:.2e} | {r['rms_e_F_rel_diff']:.2e} | "
               f"{r['max_e_P_dev_rel']:.2e} | {r['max_e_F_dev_rel']:.2e} |" for r in agree]
-    lines += ["", "## Claims", "", "Criteria (see `studies/claims.py`):", ""]
-    lines += [f"- {line.strip()}" for line in C.__doc__.split("\n")[3:13] if line.strip()]
+    lines += ["", "## Claims", "", "Criteria (`studies/claims.py`), from each run's series on the 1 ms grid:", "",
+              "- *scale*: max |x_m| for e_P, max |f_h| for e_F; *floor*: "
+              f"{C.FLOOR_FRACTION:g} x scale (below it an error is zero for all purposes);",
+              f"- *final*: mean |e| over the last {C.FINAL_WINDOW:g} s of the window;",
+              f"- *converges to 0*: final <= max({C.ZERO_FRACTION:.0%} of max |e| in the window, floor);",
+              f"- *bounded*: no divergence and max |e| in the window <= {C.BOUND_FRACTION:.0%} of the scale;",
+              f"- *diverges*: the run diverged (non-finite, beyond the scenario's limits, or a plant discarded its "
+              f"step), or max |e| over the last 1 s >= {C.GROWTH:g} x max |e| over t <= 4.5 s;",
+              "- *faster*: the time after which |e| stays within the band (1 % of the initial error: 1e-4 m for "
+              "e_P, 1e-2 N for e_F) is smaller;",
+              "- *margin*: how far, as a factor >= 1, the deciding number is from its threshold (near 1: fragile)."]
     lines += ["", claims_table(report["claims"]), "", "## Metrics", "",
               "Windows are (t0, t1]; settle times use the bands 1e-4 m (e_P) and 1e-2 N (e_F).", "",
               metrics_table(report["metrics"]), ""]
@@ -120,8 +129,11 @@ def findings(verdicts, main, readings) -> list[str]:
     out = []
     by_claim = {(v.case, v.claim): v for v in verdicts}
     occ_dc = _max_diff(main, 1, "occ", "dc", "e_F")
-    v = by_claim.get((1, "OCC's e_F converges only to a bounded region (not to zero)"))
+    claim = "OCC's e_F converges only to a bounded region (not to zero)"
+    v = by_claim.get((1, claim))
     if v is not None and v.verdict == "not reproduced":
+        separating = [d for d, c, vs in readings.values()
+                      if any(x.case == 1 and x.claim == claim and x.verdict == "reproduced" for x in vs)]
         out += [
             "**Case I, OCC's e_F.** In Case I master and slave are identical, so the nominal masses are equal, "
             "m~ = J_t diag(m_n, m_n) J_t^-1 is diagonal (m~12 = m~21 = 0), M1 = m~11 and M2 = 0. With equal "
@@ -130,20 +142,26 @@ def findings(verdicts, main, readings) -> list[str]:
             f"and DC's e_F differ by at most {occ_dc:.1e} of the peak. OCC's e_F therefore converges exactly as "
             f"DC's does (final |e_F| {v.evidence['occ']['final']} N against a peak of {v.evidence['occ']['max']} N), "
             "and the claim that OCC stays in a bounded region while DC converges cannot hold for (13) and (21) "
-            "as printed with Table I. The paper's Fig. 5(f) must come from a different OCC implementation "
-            "(other observer gains, nominal masses or C_F); none of the readings tried separates the two.", ""]
+            "as printed with Table I. The paper's Fig. 5(f) presumably comes from a different OCC implementation "
+            "(other observer gains, nominal masses or C_F); "
+            + (f"readings under which the claim holds: {'; '.join(separating)}." if separating else
+               "none of the readings tried separates the two (each is applied to OCC and DC alike)."), ""]
     for key in ("OCC's e_P diverges", "OCC's e_F diverges"):
         v = by_claim.get((2, key))
         if v is not None and v.verdict == "not reproduced":
-            changed = [d for k, (d, c, vs) in readings.items() if "occ" in c and
-                       any(x.claim == key and x.verdict == "reproduced" for x in vs)]
+            base = {(x.case, x.claim): x.verdict for x in verdicts}
+            changed = []
+            for d, c, vs in readings.values():
+                if "occ" in c and any(x.claim == key and x.verdict == "reproduced" for x in vs):
+                    broken = sum(base[(x.case, x.claim)] == "reproduced" and x.verdict != "reproduced" for x in vs)
+                    changed.append(f"{d} (which also turns {broken} claims that reproduce into not reproduced)")
             growth = v.evidence["occ"]["growth_last_1s_vs_t<=4.5"]
-            out += [f"**Case II, {key}.** The OCC loop stays stable over the 10 s: max |e| over the last second "
-                    f"is {growth} times its maximum over t <= 4.5 s (divergence would need >= {C.GROWTH:g}). "
-                    f"Its error stays close to DC's ({_max_diff(main, 2, 'occ', 'dc', key.split()[1][:3]):.1%} of "
-                    "the peak apart): with m_s/l_s^2 = 40 and m_m/l_m^2 = 20 the coupling term M2 of (13) is small "
-                    "and the WDOBs absorb it. "
-                    + (f"Readings under which it does diverge: {'; '.join(changed)}." if changed else
+            signal = key.split()[1][:3]
+            out += [f"**Case II, {key}.** Under the default readings the OCC loop stays stable over the 10 s: "
+                    f"max |{signal}| over the last second is {growth} times its maximum over t <= 4.5 s "
+                    f"(divergence would need >= {C.GROWTH:g}), and OCC's {signal} stays within "
+                    f"{_max_diff(main, 2, 'occ', 'dc', signal):.1%} of its peak from DC's. "
+                    + (f"It does diverge under: {'; '.join(changed)}." if changed else
                        "None of the readings tried makes it diverge."), ""]
     weak = [v for v in verdicts if v.margin < 1.5]
     if weak:

@@ -53,9 +53,8 @@ def _flip_disturbance(case: int) -> tuple[str, ...]:
     return tuple(f"{r}.{key}={-d}" for r, (_, _, d) in PLANT[case].items())
 
 
-def jobs_for(step: float, record_every: int) -> list[Job]:
-    jobs = [Job(f"case{c}_{k}", c, k, step, record_every=record_every, reference=True)
-            for c in CASES for k in CONTROLLERS]
+def jobs_for(step: float) -> list[Job]:
+    jobs = main_jobs(step)
     jobs += [Job(f"case{c}_{k}_h{h:g}", c, k, h, extra={"sensitivity": h})
              for h in SENSITIVITY_STEPS if h != step for c in CASES for k in CONTROLLERS]
     for key, _, ctrls, sets in READINGS:
@@ -105,13 +104,18 @@ def _literal_reply(reply: dict) -> dict:
     return {"status": "diverged" if diverged else "completed", "series": ref, "summary": {"diverged": diverged}}
 
 
+def main_jobs(step: float) -> list[Job]:
+    """The eight runs of the comparison (both cases, four controllers) with their references."""
+    return [Job(f"case{c}_{k}", c, k, step, record_every=max(1, round(1e-3 / step)), reference=True)
+            for c in CASES for k in CONTROLLERS]
+
+
 def run_paper(out: Path, step: float = 1e-4, workers: int | None = None, progress: bool = True,
               docs: Path | None = None) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    record_every = max(1, round(1e-3 / step))
-    results = run_all(jobs_for(step, record_every), out / "runs", workers, progress)
+    results = run_all(jobs_for(step), out / "runs", workers, progress)
     failed = {k: r["error"] for k, r in results.items() if r["status"] == "failed"}
     if failed:
         raise RuntimeError("runs failed:\n" + "\n".join(f"  {k}: {v}" for k, v in failed.items()))

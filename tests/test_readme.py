@@ -4,7 +4,7 @@ from __future__ import annotations
 import re
 
 from conftest import ROOT
-from orchestrator.cli import parser
+from studies.cli import parser
 from tools.update_readme import BLOCK, README, render
 
 
