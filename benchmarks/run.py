@@ -103,6 +103,21 @@ def master_overhead_us(controller: str, steps: int, repeats: int = 3) -> dict:
             "overhead_us_per_fmu_step": (min(masters) - min(raws)) / n_calls * 1e6, "same_result": agree}
 
 
+def sweep_throughput(n_points: int = 8) -> dict:
+    """Points per minute of a small sweep with 1 worker and with all cores (same points)."""
+    import os
+    from studies.sweep import grid, run_sweep
+    points = grid((1,), ("ndob", "occ", "dc", "mssmc"), delays=tuple(i * 1e-3 for i in range(n_points // 4)))
+    result = {"points": len(points), "cores": os.cpu_count()}
+    for label, workers in (("1 worker", 1), ("all cores", os.cpu_count())):
+        with tempfile.TemporaryDirectory() as out:
+            started = time.perf_counter()
+            run_sweep(points, Path(out), workers=workers, progress=False)
+            result[label] = len(points) / (time.perf_counter() - started) * 60.0
+    result["speed_up"] = result["all cores"] / result["1 worker"]
+    return result
+
+
 def peak_memory_mb(t_end: float) -> float:
     code = ("import resource, tempfile, pathlib\n"
             "from orchestrator.run import run_system\n"
@@ -134,7 +149,8 @@ def main(argv=None) -> int:
               f"ratio {co1 / mono:.2f}", flush=True)
     overhead = master_overhead_us("ndob", 5000)
     memory = peak_memory_mb(args.long)
-    report.update(timings=rows, master_overhead=overhead, peak_rss_mb_600s=memory,
+    sweep = sweep_throughput()
+    report.update(timings=rows, master_overhead=overhead, peak_rss_mb_600s=memory, sweep=sweep,
                   targets={"ratio_1ms": 2.0, "overhead_us_per_fmu_step": 3.0, "peak_rss_mb_600s": 200.0})
     lines = ["# Benchmark (Case II, wall seconds per simulated second)", "",
              "| controller | co-sim 1 ms | co-sim 0.1 ms | monolithic 1 ms | ratio 1 ms (target <= 2) |",
@@ -144,7 +160,9 @@ def main(argv=None) -> int:
     lines += ["", f"Master overhead above raw ctypes calls: {overhead['overhead_us_per_fmu_step']:.2f} us per FMU step "
               f"(target <= 3; master {overhead['master_s']:.3f} s vs raw {overhead['raw_s']:.3f} s for "
               f"{overhead['fmu_steps']} FMU steps; same result: {overhead['same_result']})",
-              f"Peak RSS of a {args.long:g} s run at 1 ms: {memory:.0f} MB (target < 200)"]
+              f"Peak RSS of a {args.long:g} s run at 1 ms: {memory:.0f} MB (target < 200)",
+              f"Sweep throughput ({sweep['points']} points, Case I, 8 s each): {sweep['1 worker']:.1f} points/min "
+              f"with 1 worker, {sweep['all cores']:.1f} with {sweep['cores']} cores: speed-up {sweep['speed_up']:.2f}"]
     (out / "bench.md").write_text("\n".join(lines) + "\n")
     (out / "bench.json").write_text(json.dumps(report, indent=2) + "\n")
     print("\n".join(lines))

@@ -47,7 +47,8 @@ class _Stats:
             return
         t, s = t[sel], np.abs(s[sel])
         self.n += len(s)
-        self.sum_sq += float(np.sum(s * s))
+        with np.errstate(over="ignore"):  # a runaway signal squares to inf: the RMS is then inf
+            self.sum_sq += float(np.sum(s * s))
         self.max_abs = max(self.max_abs, float(np.max(s)))
         fin = t >= self.final_from - 1e-12
         self.final_sum += float(np.sum(s[fin]))

@@ -16,7 +16,8 @@ Kinds (T = time, all angles in rad):
                     [0, duration] (phi' = omega + (omega_end - omega) t / duration), then holds
                     the final frequency
     multisine       s = offset + amplitude / sqrt(count) * sum_k sin(w_k t + p_k), count
-                    log-spaced frequencies w_k from omega to omega_end, phases
+                    log-spaced frequencies w_k from omega to omega_end (snapped to harmonics of
+                    2 pi / base_period when base_period > 0, for leakage-free DFTs), phases
                     p_k = -pi k (k + 1) / count (Schroeder's formula; it minimises the crest
                     factor only on a harmonic grid, not on these log-spaced frequencies)
     table           piecewise-linear interpolation of (time, value) rows read from a CSV file;
@@ -53,6 +54,8 @@ class ProfileSpec:
     t2: float = field(default=0.0, metadata=_meta("s", "end of piecewise_sine's sine (then constant amplitude)"))
     duration: float = field(default=1.0, metadata=_meta("s", "sweep duration of chirp"))
     count: int = field(default=1, metadata=_meta("", "number of multisine components"))
+    base_period: float = field(default=0.0, metadata=_meta(
+        "s", "multisine: if > 0, frequencies snap to distinct harmonics of 2 pi / base_period (leakage-free DFT)"))
     table: str = field(default="", metadata=_meta("", "CSV file (columns time, value) for the table profile"))
 
 
@@ -125,7 +128,9 @@ def _build(spec: ProfileSpec) -> Profile:
     if kind == "multisine":
         _require(isinstance(spec.count, int) and spec.count >= 1, "count", spec.count, "an integer >= 1")
         _require(w > 0 and spec.omega_end >= w, "omega", w, "0 < omega <= omega_end")
-        return _multisine(c, a, w, spec.omega_end, spec.count)
+        _require(math.isfinite(spec.base_period) and spec.base_period >= 0, "base_period", spec.base_period,
+                 "a period >= 0 s (0: no snapping)")
+        return _multisine(c, a, multisine_frequencies(w, spec.omega_end, spec.count, spec.base_period))
     return _table(spec.table, c)
 
 
@@ -147,15 +152,24 @@ def _chirp(c: float, a: float, w0: float, w1: float, duration: float) -> Profile
     return Profile("chirp", value, derivative)
 
 
-def multisine_frequencies(w0: float, w1: float, count: int) -> list[float]:
-    """The log-spaced angular frequencies of a multisine (exposed for identification)."""
-    if count == 1:
-        return [w0]
-    return [w0 * (w1 / w0) ** (k / (count - 1)) for k in range(count)]
+def multisine_frequencies(w0: float, w1: float, count: int, base_period: float = 0.0) -> list[float]:
+    """The angular frequencies of a multisine: log-spaced from w0 to w1; with base_period > 0
+    each is moved to the nearest harmonic of 2 pi / base_period, keeping them distinct."""
+    freqs = [w0] if count == 1 else [w0 * (w1 / w0) ** (k / (count - 1)) for k in range(count)]
+    if base_period > 0:
+        w_base = 2 * math.pi / base_period
+        harmonics: list[int] = []
+        for f in freqs:
+            h = max(1, round(f / w_base))
+            while harmonics and h <= harmonics[-1]:
+                h += 1
+            harmonics.append(h)
+        freqs = [h * w_base for h in harmonics]
+    return freqs
 
 
-def _multisine(c: float, a: float, w0: float, w1: float, count: int) -> Profile:
-    freqs = multisine_frequencies(w0, w1, count)
+def _multisine(c: float, a: float, freqs: list[float]) -> Profile:
+    count = len(freqs)
     phases = [-math.pi * k * (k + 1) / count for k in range(count)]  # Schroeder's formula (see docstring)
     gain = a / math.sqrt(count)
     terms = list(zip(freqs, phases))

@@ -5,6 +5,7 @@ the commands that do, on the same parser.
 """
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -25,9 +26,128 @@ def cmd_paper(args) -> int:
     return base.EXIT_OK
 
 
+def _list(kind):
+    def parse(text: str):
+        try:
+            return tuple(None if v == "base" else kind(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a comma-separated list of {kind.__name__}") from None
+    return parse
+
+
+GRID_KEYS = {"case": int, "controller": str, "step": float, "controller_step": float, "delay": float,
+             "delay_fwd": float, "delay_bwd": float, "coupling": str}
+
+
+def _grid(args):
+    """The sweep grid: a TOML file's lists, overridden by the command line's."""
+    from orchestrator.scenario import InvalidSystem
+    from studies.sweep import grid
+    settings = {}
+    if args.grid:
+        import tomllib
+        try:
+            data = tomllib.loads(Path(args.grid).read_text())
+        except (OSError, tomllib.TOMLDecodeError) as err:
+            raise InvalidSystem([f"grid file {args.grid}: {err}"]) from None
+        unknown = sorted(set(data) - set(GRID_KEYS) - {"t_end"})
+        if unknown:
+            raise InvalidSystem([f"grid file {args.grid}: unknown keys {', '.join(unknown)} "
+                                 f"(expected {', '.join(GRID_KEYS)}, t_end)"])
+        settings = {k: tuple(v) if isinstance(v, list) else (v,) for k, v in data.items() if k != "t_end"}
+        settings["t_end"] = data.get("t_end")
+    for key in GRID_KEYS:
+        if getattr(args, key) is not None:
+            settings[key] = getattr(args, key)
+    if args.t_end is not None:
+        settings["t_end"] = args.t_end
+    problems = []
+    if "delay" in settings and ("delay_fwd" in settings or "delay_bwd" in settings):
+        problems.append("give either --delay (symmetric) or --delay-fwd/--delay-bwd, not both")
+    for c in settings.get("case", (1,)):
+        if c not in (1, 2):
+            problems.append(f"case = {c!r}: expected 1 or 2")
+    for k in settings.get("controller", ("ndob",)):
+        if k not in base.CONTROLLERS:
+            problems.append(f"controller = {k!r}: expected one of {', '.join(base.CONTROLLERS)}")
+    if problems:
+        raise InvalidSystem(problems)
+    return grid(settings.get("case", (1,)), settings.get("controller", ("ndob",)), settings.get("step", (1e-3,)),
+                settings.get("controller_step", (None,)), settings.get("delay"), settings.get("delay_fwd", (0.0,)),
+                settings.get("delay_bwd", (0.0,)), settings.get("coupling", ("gauss-seidel",)),
+                settings.get("t_end"))
+
+
+def cmd_sweep(args) -> int:
+    from studies.sweep import run_sweep
+    points = _grid(args)
+    rows = run_sweep(points, Path(args.out), args.workers, args.scheduler, progress=not args.no_progress)
+    keys = {p.key for p in points}
+    mine = [r for r in rows if r["key"] in keys]
+    failed = [r for r in mine if r["status"] == "failed"]
+    unstable = [r for r in mine if r["stable"] == "False"]
+    print(f"{len(mine)} points ({len(unstable)} unstable, {len(failed)} failed) in {Path(args.out) / 'points.csv'}",
+          file=sys.stderr)
+    for r in failed:
+        print(f"  failed: case {r['case']} {r['controller']} step {r['step']} delay {r['delay_fwd']}/"
+              f"{r['delay_bwd']}: {r['error']}", file=sys.stderr)
+    return base.EXIT_FAILED if failed else base.EXIT_OK
+
+
+def cmd_boundaries(args) -> int:
+    from studies.boundaries import KINDS, find_all
+    found = find_all(args.case or (1, 2), args.controller or base.CONTROLLERS, Path(args.out), args.step, args.top,
+                     KINDS, args.workers, args.scheduler)
+    print("case controller kind largest_stable_s smallest_unstable_s")
+    for b in found:
+        print(b.case, b.controller, b.kind, b.largest_stable, b.smallest_unstable)
+    return base.EXIT_OK
+
+
+def cmd_study(args) -> int:
+    from studies.study import run_study
+    run_study(Path(args.out), args.workers, args.scheduler, not args.no_progress, None if args.no_docs else DOCS)
+    print(f"STUDY.md, points.csv/json and figures in {args.out}"
+          + ("" if args.no_docs else f"; {DOCS / 'STUDY.md'} updated"), file=sys.stderr)
+    return base.EXIT_OK
+
+
+def _execution_args(p, out):
+    p.add_argument("--out", default=out, help=f"output folder (default: {out}); reruns resume from its points.csv")
+    p.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the points on a Dask cluster instead")
+
+
 def parser():
     p = base.parser()
     sub = next(a for a in p._actions if a.dest == "command")
+    sw = sub.add_parser("sweep", help="grid of co-simulations: stability and transparency per point")
+    sw.add_argument("grid", nargs="?", help="TOML file with lists: case, controller, step, controller_step, delay, "
+                                            "delay_fwd, delay_bwd, coupling (and t_end)")
+    sw.add_argument("--case", type=_list(int))
+    sw.add_argument("--controller", type=_list(str))
+    sw.add_argument("--step", type=_list(float))
+    sw.add_argument("--controller-step", dest="controller_step", type=_list(float), help="'base': the step")
+    sw.add_argument("--delay", type=_list(float), help="symmetric one-way delays [s]")
+    sw.add_argument("--delay-fwd", dest="delay_fwd", type=_list(float))
+    sw.add_argument("--delay-bwd", dest="delay_bwd", type=_list(float))
+    sw.add_argument("--coupling", type=_list(str))
+    sw.add_argument("--t-end", type=float, help="stop time (default: 8 s Case I, 12 s Case II)")
+    sw.add_argument("--no-progress", action="store_true")
+    _execution_args(sw, "out/sweep")
+    sw.set_defaults(execute=cmd_sweep)
+    bd = sub.add_parser("boundaries", help="largest stable sampling period and delays, by bisection")
+    bd.add_argument("--case", type=_list(int))
+    bd.add_argument("--controller", type=_list(str))
+    bd.add_argument("--step", type=float, default=1e-3, help="resolution and base step [s]")
+    bd.add_argument("--top", type=float, default=0.05, help="top of the bisection bracket [s]")
+    _execution_args(bd, "out/sweep")
+    bd.set_defaults(execute=cmd_boundaries)
+    st = sub.add_parser("study", help="the sampling and delay study: docs/STUDY.md")
+    st.add_argument("--no-docs", action="store_true", help="do not rewrite docs/STUDY.md")
+    st.add_argument("--no-progress", action="store_true")
+    _execution_args(st, "out/study")
+    st.set_defaults(execute=cmd_study)
     paper = sub.add_parser("paper", help="reproduce the paper's Section V (Figs. 5, 6, claims) by co-simulation")
     paper.add_argument("--out", default="out/paper", help="output folder (default: out/paper)")
     paper.add_argument("--step", type=float, default=1e-4, help="communication step of the main runs [s]")

@@ -7,9 +7,6 @@ the series the studies need.
 """
 from __future__ import annotations
 
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,16 +51,16 @@ def execute(job: Job, out: str) -> dict:
 
 def run_all(jobs: list[Job], out: Path, workers: int | None = None, progress: bool = True) -> dict[str, dict]:
     """Run every job; a failing job is recorded with its error and does not stop the others."""
-    workers = workers or os.cpu_count() or 1
+    from studies.sweep import Executor
     results: dict[str, dict] = {}
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(jobs), unit="run", desc="co-simulations")
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, max_tasks_per_child=1) as pool:
-        futures = {pool.submit(execute, job, str(out)): job for job in jobs}
-        for future in as_completed(futures):
+    executor = Executor(workers)
+    try:
+        futures = {executor.submit(execute, job, str(out)): job for job in jobs}
+        for future in executor.completed(futures):
             job = futures[future]
             try:
                 results[job.key] = future.result()
@@ -71,6 +68,8 @@ def run_all(jobs: list[Job], out: Path, workers: int | None = None, progress: bo
                 results[job.key] = {"job": job, "status": "failed", "error": f"{type(err).__name__}: {err}"}
             if bar is not None:
                 bar.update(1)
-    if bar is not None:
-        bar.close()
+    finally:
+        executor.close()
+        if bar is not None:
+            bar.close()
     return results

@@ -1,0 +1,229 @@
+"""`teleop study`: the sampling and delay study at the default grid, as docs/STUDY.md.
+
+1. Boundaries: for both cases and the four controllers, the largest stable controller sampling
+   period and one-way delay (symmetric, forward only, backward only) by bisection at 1 ms.
+2. Time-domain transparency: RMS e_P and e_F over (communication step, symmetric delay), and
+   their degradation relative to the zero-delay, smallest-step point; heatmaps with the
+   unstable points marked.
+3. Frequency-domain transparency: Z_t / ((beta/alpha) Z_e), G_F and coherence for several
+   delays and steps (studies.transparency), as Bode-style plots and a scalar error per point.
+All points are co-simulations of the FMUs, run and cached by studies.sweep (out/points.csv).
+"""
+from __future__ import annotations
+
+import math
+import shutil
+import time
+from pathlib import Path
+
+import matplotlib
+import matplotlib.ticker
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from studies import stability  # noqa: E402
+from studies.boundaries import KINDS, find_all  # noqa: E402
+from studies.sweep import Point, grid, run_sweep  # noqa: E402
+
+CASES = (1, 2)
+CONTROLLERS = ("ndob", "occ", "dc", "mssmc")
+HEAT_STEPS = (5e-4, 1e-3, 2e-3)
+HEAT_DELAYS = (0.0, 2e-3, 4e-3, 6e-3, 8e-3, 10e-3)
+BODE = ((1e-3, 0.0), (1e-3, 2e-3), (1e-3, 4e-3), (5e-4, 0.0), (2e-3, 0.0))   # (step, symmetric delay)
+TOP = 0.05
+
+
+def _f(x) -> float:
+    return math.nan if x in (None, "", "nan") else float(x)
+
+
+def heat_points() -> list[Point]:
+    return grid(CASES, CONTROLLERS, steps=HEAT_STEPS, delays=HEAT_DELAYS)
+
+
+def bode_points() -> list[Point]:
+    return [Point(c, k, h, delay_fwd=d, delay_bwd=d, excite=True) for c in CASES for k in CONTROLLERS for h, d in BODE]
+
+
+def run_study(out: Path, workers=None, scheduler=None, progress=True, docs: Path | None = None) -> dict:
+    out = Path(out)
+    started = time.perf_counter()
+    rows = run_sweep(heat_points() + bode_points(), out, workers, scheduler, progress)
+    boundaries = find_all(CASES, CONTROLLERS, out, 1e-3, TOP, KINDS, workers, scheduler)
+    by_key = {r["key"]: r for r in rows}
+    figures = []
+    for case in CASES:
+        figures.append(heatmaps(case, by_key, out / f"heatmap_case{case}.png"))
+        figures.append(bode(case, out, out / f"bode_case{case}.png"))
+    figures.append(boundary_plot(boundaries, out / "boundaries.png"))
+    text = markdown(boundaries, by_key, figures, time.perf_counter() - started)
+    (out / "STUDY.md").write_text(text)
+    if docs is not None:
+        (docs / "figures").mkdir(parents=True, exist_ok=True)
+        for fig in figures:
+            shutil.copy(fig, docs / "figures" / fig.name)
+        (docs / "STUDY.md").write_text(text.replace("](", "](figures/"))
+    return {"boundaries": boundaries, "rows": rows}
+
+
+def _metric_grid(case, controller, by_key, metric):
+    values = np.full((len(HEAT_STEPS), len(HEAT_DELAYS)), np.nan)
+    stable = np.zeros_like(values, dtype=bool)
+    for i, h in enumerate(HEAT_STEPS):
+        for j, d in enumerate(HEAT_DELAYS):
+            row = by_key[Point(case, controller, h, None, d, d).key]
+            values[i, j] = _f(row[metric])
+            stable[i, j] = row["stable"] == "True"
+    return values, stable
+
+
+def degradation(case, controller, by_key, metric):
+    values, stable = _metric_grid(case, controller, by_key, metric)
+    return values / values[0, 0], stable   # baseline: smallest step, zero delay
+
+
+def heatmaps(case: int, by_key: dict, path: Path) -> Path:
+    fig, axes = plt.subplots(2, len(CONTROLLERS), figsize=(4.2 * len(CONTROLLERS), 6.8), squeeze=False,
+                             constrained_layout=True)
+    for col, ctrl in enumerate(CONTROLLERS):
+        for row, metric in enumerate(("rms_eP", "rms_eF")):
+            ax = axes[row, col]
+            ratio, stable = degradation(case, ctrl, by_key, metric)
+            ax.imshow(np.where(stable, np.nan, 1.0), origin="lower", cmap="Greys", vmin=0, vmax=3, aspect="auto")
+            im = ax.imshow(np.where(stable, np.log10(np.maximum(ratio, 1e-3)), np.nan), origin="lower",
+                           cmap="viridis", aspect="auto", vmin=-0.5, vmax=1.5)
+            for i in range(len(HEAT_STEPS)):
+                for j in range(len(HEAT_DELAYS)):
+                    ax.text(j, i, f"{ratio[i, j]:.2g}" if stable[i, j] else "X", ha="center", va="center",
+                            fontsize=8, color="white" if stable[i, j] else "red")
+            ax.set_xticks(range(len(HEAT_DELAYS)), [f"{d * 1e3:g}" for d in HEAT_DELAYS])
+            ax.set_yticks(range(len(HEAT_STEPS)), [f"{h * 1e3:g}" for h in HEAT_STEPS])
+            ax.set_xlabel("one-way delay [ms]")
+            ax.set_ylabel("step [ms]")
+            ax.set_title(f"{ctrl}: {metric.replace('rms_', 'RMS ')} / baseline", fontsize=9)
+    fig.colorbar(im, ax=axes, shrink=0.7, label="log10 degradation (X: unstable)")
+    fig.suptitle(f"Case {case}: RMS error over step and symmetric delay, relative to 0.5 ms / no delay")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def bode(case: int, out: Path, path: Path) -> Path:
+    fig, axes = plt.subplots(3, len(CONTROLLERS), figsize=(4 * len(CONTROLLERS), 8), squeeze=False, sharex=True)
+    for col, ctrl in enumerate(CONTROLLERS):
+        for h, d in BODE:
+            key = Point(case, ctrl, h, delay_fwd=d, delay_bwd=d, excite=True).key
+            spectra = out / "spectra" / f"{key}.npz"
+            if not spectra.exists():
+                continue  # the point was unstable: no frequency response
+            s = np.load(spectra)
+            label = f"h {h * 1e3:g} ms, T {d * 1e3:g} ms"
+            axes[0, col].semilogx(s["omega"], 20 * np.log10(np.abs(s["ratio"])), ".-", label=label)
+            axes[1, col].semilogx(s["omega"], np.angle(s["ratio"], deg=True), ".-")
+            axes[2, col].semilogx(s["omega"], np.minimum(s["coherence_vm"], s["coherence_fh"]), ".-")
+        axes[0, col].set_title(f"{ctrl}", fontsize=10)
+        axes[0, col].set_ylabel("|Z_t / (beta/alpha Z_e)| [dB]")
+        axes[1, col].set_ylabel("phase [deg]")
+        axes[2, col].set_ylabel("coherence (min of v_m, f_h)")
+        axes[2, col].set_xlabel("omega [rad/s]")
+        axes[2, col].set_ylim(0, 1.05)
+        for ax in axes[:, col]:
+            ax.grid(True, which="both", alpha=0.3)
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        axes[0, col].legend(fontsize=7)
+    fig.suptitle(f"Case {case}: transmitted impedance relative to the ideal (beta/alpha) Z_e (0 dB, 0 deg ideal)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def boundary_plot(boundaries, path: Path) -> Path:
+    fig, axes = plt.subplots(1, len(CASES), figsize=(12, 4), squeeze=False)
+    for ax, case in zip(axes[0], CASES):
+        width = 0.2
+        for i, kind in enumerate(KINDS):
+            vals = [next(b for b in boundaries if (b.case, b.controller, b.kind) == (case, c, kind)).largest_stable
+                    for c in CONTROLLERS]
+            ax.bar(np.arange(len(CONTROLLERS)) + (i - 1.5) * width, [1e3 * (v or 0) for v in vals], width,
+                   label=kind)
+        ax.set_xticks(range(len(CONTROLLERS)), CONTROLLERS)
+        ax.set_ylabel("largest stable value [ms]")
+        ax.set_title(f"Case {case}")
+        ax.grid(True, axis="y", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _ms(v) -> str:
+    return "unstable at the smallest value" if v is None else f"{v * 1e3:.3g}"
+
+
+def markdown(boundaries, by_key, figures, wall) -> str:
+    lines = [
+        "# Sampling and delay study",
+        "",
+        f"Generated by `teleop study` ({wall:.0f} s wall on this machine, both cores); do not edit by hand. "
+        "Every point is a co-simulation of the FMUs (Gauss-Seidel coupling, controller at the local site: the "
+        "forward delay carries tau_s, the backward delay q_s, q_s', f_e, f_re').",
+        "",
+        "## Stability criterion",
+        "",
+        stability.__doc__.strip().replace("\n", "\n"),
+        "",
+        "The criterion is tested on runs whose verdict is known (tests/test_stability.py): zero-delay runs "
+        "(stable), runs that blow up, a bounded limit cycle (OCC, Case I, 5 ms delay) and synthetic decaying, "
+        "growing and sustained oscillations.",
+        "",
+        "## Stability boundaries",
+        "",
+        f"Bisection on whole multiples of 1 ms (the resolution), bracket up to {TOP * 1e3:g} ms. Sampling period: "
+        "the controller's sampling period with the plants at 1 ms. Delays are one-way; symmetric means the same "
+        "delay both ways (round trip 2T).",
+        "",
+        "| case | controller | sampling period [ms] | symmetric delay [ms] | forward only [ms] | backward only [ms] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for case in CASES:
+        for ctrl in CONTROLLERS:
+            b = {x.kind: x for x in boundaries if (x.case, x.controller) == (case, ctrl)}
+            cells = " | ".join(_ms(b[k].largest_stable) + (" (> top)" if b[k].smallest_unstable is None else "")
+                               for k in KINDS)
+            lines.append(f"| {case} | {ctrl} | {cells} |")
+    lines += ["", "Largest stable value; the next multiple of 1 ms is unstable.", "",
+              f"![boundaries]({figures[-1].name})", "", "## Time-domain transparency", "",
+              "Degradation = RMS error / RMS error of the zero-delay run at the smallest step (0.5 ms).", ""]
+    for case in CASES:
+        lines += [f"![heatmap case {case}]({figures[2 * (case - 1)].name})", ""]
+        lines += [f"Case {case}, RMS e_P [m] / RMS e_F [N] (unstable points marked):", "",
+                  "| controller | step [ms] | " + " | ".join(f"T = {d * 1e3:g} ms" for d in HEAT_DELAYS) + " |",
+                  "|---|---|" + "---|" * len(HEAT_DELAYS)]
+        for ctrl in CONTROLLERS:
+            p_vals, stable = _metric_grid(case, ctrl, by_key, "rms_eP")
+            f_vals, _ = _metric_grid(case, ctrl, by_key, "rms_eF")
+            for i, h in enumerate(HEAT_STEPS):
+                cells = " | ".join(f"{p_vals[i, j]:.2e} / {f_vals[i, j]:.2e}" if stable[i, j] else "unstable"
+                                   for j in range(len(HEAT_DELAYS)))
+                lines.append(f"| {ctrl} | {h * 1e3:g} | {cells} |")
+        lines.append("")
+    lines += ["## Frequency-domain transparency", "",
+              "Operator force: the case's mean force plus a multisine of 14 harmonics of 2 pi / 8 s between 2 and "
+              "60 rad/s, 5 N amplitude, 30 s runs; estimates from cross-spectra with the excitation over the last "
+              "3 whole periods (studies/transparency.py). Transparency error = mean over the band of "
+              "|log10 |Z_t / ((beta/alpha) Z_e)|| (0: ideal; 0.1: 26 % off on average).", "",
+              "| case | controller | " + " | ".join(f"h {h * 1e3:g} ms, T {d * 1e3:g} ms" for h, d in BODE) + " |",
+              "|---|---|" + "---|" * len(BODE)]
+    for case in CASES:
+        for ctrl in CONTROLLERS:
+            cells = []
+            for h, d in BODE:
+                row = by_key[Point(case, ctrl, h, delay_fwd=d, delay_bwd=d, excite=True).key]
+                cells.append(f"{_f(row['transparency_error']):.3g}" if row["stable"] == "True" else "unstable")
+            lines.append(f"| {case} | {ctrl} | {' | '.join(cells)} |")
+    lines += [""] + [f"![bode case {c}]({figures[2 * (c - 1) + 1].name})" for c in CASES] + [""]
+    return "\n".join(lines)

@@ -1,0 +1,287 @@
+"""`teleop sweep`: grids of co-simulations over case, controller, step, controller sampling
+period, one-way delays and coupling, with a stability verdict and transparency metrics per
+point.
+
+Execution: every point is a co-simulation of the FMUs in a worker (a local process pool by
+default, one fresh interpreter per point; or a Dask cluster with `scheduler`). Each finished
+point is appended to points.csv at once, so an interrupted sweep loses nothing; running the
+same command again skips the points already in the file (a point is identified by the hash of
+its settings). A failing point is recorded with its error and does not stop the sweep.
+Identical settings give identical rows (the co-simulation is deterministic; only wall_time_s
+varies).
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from studies.stability import classify
+
+COLUMNS = ("case", "controller", "step", "controller_step", "delay_fwd", "delay_bwd", "coupling", "stable",
+           "diverged", "rms_eP", "rms_eF", "max_abs_eP", "max_abs_eF", "final_abs_eP", "final_abs_eF",
+           "reason", "rho_eP", "rho_eF", "growth_eP", "growth_eF", "transparency_error", "t_end", "excite",
+           "status", "error", "wall_time_s", "key")
+PERIOD = {1: 1.0, 2: 2.0}   # period of the exogenous inputs once the disturbances settle (studies.stability)
+# long enough for the stability test's last 3 periods to start after the last disturbance switch
+# (Case II: 4.5 s) and its transient
+T_END = {1: 8.0, 2: 12.0}
+
+
+@dataclass(frozen=True)
+class Point:
+    case: int
+    controller: str
+    step: float = 1e-3
+    controller_step: float | None = None       # None: the base step
+    delay_fwd: float = 0.0
+    delay_bwd: float = 0.0
+    coupling: str = "gauss-seidel"
+    t_end: float | None = None                # None: T_END of the case
+    excite: bool = False                      # multisine operator force for frequency-domain transparency
+    sets: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def stop_time(self) -> float:
+        return EXCITE_T_END if self.excite else (self.t_end or T_END[self.case])
+
+    @property
+    def key(self) -> str:
+        """Hash of every setting the row depends on (also the defaults it resolves to)."""
+        settings = {**asdict(self), "stop_time": self.stop_time, "excitation": EXCITATION if self.excite else None}
+        return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def grid(cases=(1,), controllers=("ndob",), steps=(1e-3,), controller_steps=(None,), delays=None,
+         delays_fwd=(0.0,), delays_bwd=(0.0,), couplings=("gauss-seidel",), t_end=None, excite=False) -> list[Point]:
+    """The Cartesian product of the settings; `delays` (symmetric) replaces fwd x bwd pairs."""
+    pairs = [(d, d) for d in delays] if delays is not None else list(itertools.product(delays_fwd, delays_bwd))
+    return [Point(c, k, h, hc, f, b, cp, t_end, excite)
+            for c, k, h, hc, (f, b), cp in itertools.product(cases, controllers, steps, controller_steps, pairs,
+                                                              couplings)]
+
+
+# -- excitation for frequency-domain transparency ------------------------------------------------
+EXCITATION = {"amplitude": 5.0, "omega": 2.0, "omega_end": 60.0, "count": 14, "base_period": 8.0}
+# three 8 s periods of the multisine (the stability test and the estimate use them) after 6 s:
+# Case II's disturbance switches at 4.5 s and needs time to settle
+EXCITE_T_END = 30.0
+
+
+def excitation_sets(case: int) -> tuple[str, ...]:
+    """Operator force: the case's mean force plus a harmonic multisine (Case II: mean 50 N)."""
+    mean = {1: 1.0, 2: 50.0}[case]
+    e = EXCITATION
+    return ("operator.fr_profile=multisine", f"operator.fr_offset={mean}", f"operator.fr_amplitude={e['amplitude']}",
+            f"operator.fr_omega={e['omega']}", f"operator.fr_omega_end={e['omega_end']}",
+            f"operator.fr_count={e['count']}", f"operator.fr_base_period={e['base_period']}")
+
+
+# -- one point (runs in a worker) ----------------------------------------------------------------
+def evaluate(point: Point) -> dict:
+    """Co-simulate one point and return its row (never raises: errors become the row's error)."""
+    started = time.perf_counter()
+    row = {k: getattr(point, k) for k in ("case", "controller", "step", "delay_fwd", "delay_bwd", "coupling",
+                                          "excite")}
+    row.update(controller_step=point.controller_step or point.step, key=point.key, t_end=point.stop_time)
+    try:
+        row.update(_simulate(point))
+    except Exception as err:  # one bad point must not stop a sweep: record what went wrong
+        row.update(status="failed", error=f"{type(err).__name__}: {err}".replace("\n", " "), stable=None)
+    row["wall_time_s"] = round(time.perf_counter() - started, 3)
+    return row
+
+
+def _simulate(point: Point) -> dict:
+    import numpy as np
+
+    from orchestrator.results import read_results
+    from orchestrator.run import run_system
+    from orchestrator.scenario import configure
+
+    sets = point.sets + (excitation_sets(point.case) if point.excite else ())
+    t_end = point.stop_time
+    record_every = max(1, round(1e-3 / point.step))
+    system = configure(case=point.case, controller=point.controller, step=point.step,
+                       controller_step=point.controller_step, delay_fwd=point.delay_fwd, delay_bwd=point.delay_bwd,
+                       coupling=point.coupling, t_end=t_end, sets=sets, record_every=record_every)
+    with tempfile.TemporaryDirectory(prefix="teleop-point-") as folder:
+        result = run_system(system, Path(folder), progress=False, plot=False)
+        data = read_results(Path(folder) / "results.csv")
+    s = result.summary
+    scales = {"e_P": float(np.max(np.abs(data["master.x"]))) or 1.0,
+              "e_F": float(np.max(np.abs(data["operator.f"]))) or 1.0}
+    diverged = bool(s["diverged"])
+    period = EXCITATION["base_period"] if point.excite else PERIOD[point.case]
+    verdict = classify(data["time"], {"e_P": data["e_P"], "e_F": data["e_F"]}, scales, diverged, period)
+    row = {k: s.get(k) for k in ("rms_eP", "rms_eF", "max_abs_eP", "max_abs_eF", "final_abs_eP", "final_abs_eF")}
+    row.update(stable=verdict.stable, diverged=diverged, reason=verdict.reason, status=result.status, error="",
+               rho_eP=verdict.rho.get("e_P"), rho_eF=verdict.rho.get("e_F"),
+               growth_eP=verdict.growth.get("e_P"), growth_eF=verdict.growth.get("e_F"))
+    if point.excite and not diverged:
+        from studies.transparency import identify
+        env, ctrl = system.component("environment").start, system.component("controller").start
+        ident = identify(data, system.component("operator").start, env["b"], env["k"], ctrl["alpha"], ctrl["beta"])
+        row["transparency_error"] = ident["error"]
+        row["_spectra"] = ident
+    return row
+
+
+# -- executing points ----------------------------------------------------------------------------
+class PointStore:
+    """points.csv as a cache: rows by key; add() appends a row and flushes it to disk at once."""
+
+    def __init__(self, out: Path):
+        import threading
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.path = self.out / "points.csv"
+        self.rows = {row["key"]: row for row in read_points(self.path)}
+        self._lock = threading.Lock()
+        fresh = not self.path.exists()
+        self._handle = open(self.path, "a", newline="")
+        self._writer = csv.DictWriter(self._handle, fieldnames=COLUMNS, extrasaction="ignore")
+        if fresh:
+            self._writer.writeheader()
+            self._handle.flush()
+
+    def add(self, row: dict) -> dict:
+        spectra = row.pop("_spectra", None)
+        with self._lock:
+            if spectra is not None:
+                _save_spectra(self.out, row["key"], spectra)
+            cells = {k: _cell(row.get(k)) for k in COLUMNS}
+            self._writer.writerow(cells)
+            self._handle.flush()
+            os.fsync(self._handle.fileno())
+            self.rows[row["key"]] = {k: str(v) for k, v in cells.items()}
+        return self.rows[row["key"]]
+
+    def close(self) -> list[dict]:
+        self._handle.close()
+        rows = read_points(self.path)
+        (self.out / "points.json").write_text(json.dumps([_typed(r) for r in rows], indent=1) + "\n")
+        return rows
+
+
+class Executor:
+    """Where points run: a local process pool (default) or a Dask cluster (`scheduler`).
+
+    Local workers are reused, but each pool is retired after POOL_TASKS tasks: every FMU
+    instance leaves a little memory behind in its interpreter (fmus/fmisupport/bootstrap.py
+    keeps the script's globals alive), and CPython 3.11's `max_tasks_per_child` can hang the
+    pool when workers are replaced (seen here), so pools are rotated instead.
+    """
+
+    POOL_TASKS = 24
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None):
+        import threading
+        self.scheduler = scheduler
+        self.workers = workers or os.cpu_count() or 1
+        self._lock = threading.Lock()
+        self._pool, self._count = None, 0
+        if scheduler:
+            from distributed import Client
+            self.client = Client(scheduler)
+
+    def _local_pool(self):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        with self._lock:
+            if self._pool is None or self._count >= self.POOL_TASKS * self.workers:
+                if self._pool is not None:
+                    self._pool.shutdown(wait=False)  # finishes its tasks, then its workers exit
+                self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                                                 mp_context=multiprocessing.get_context("spawn"))
+                self._count = 0
+            self._count += 1
+            return self._pool
+
+    def submit(self, fn, *args):
+        if self.scheduler:
+            return self.client.submit(fn, *args, pure=False)
+        return self._local_pool().submit(fn, *args)
+
+    def completed(self, futures):
+        if self.scheduler:
+            from distributed import as_completed
+            return as_completed(futures)
+        from concurrent.futures import as_completed
+        return as_completed(futures)
+
+    def close(self) -> None:
+        if self.scheduler:
+            self.client.close()
+        elif self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+
+
+def run_sweep(points: list[Point], out: Path, workers: int | None = None, scheduler: str | None = None,
+              progress: bool = True) -> list[dict]:
+    """Evaluate the points not yet in out/points.csv; returns every row of the file."""
+    store = PointStore(out)
+    todo = [p for p in dict.fromkeys(points) if p.key not in store.rows]
+    bar = _bar(len(todo), progress)
+    executor = Executor(workers, scheduler) if todo else None
+    try:
+        if executor is not None:
+            for future in executor.completed([executor.submit(evaluate, p) for p in todo]):
+                store.add(future.result())
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if executor is not None:
+            executor.close()
+        if bar is not None:
+            bar.close()
+    return store.close()
+
+
+def read_points(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _bar(total: int, progress: bool):
+    if not progress or total == 0:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, unit="point", desc="sweep")
+
+
+def _cell(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return "inf" if value > 0 else ("-inf" if value < 0 else "nan")
+    return "" if value is None else value
+
+
+def _typed(row: dict) -> dict:
+    out = {}
+    for k, v in row.items():
+        if v in ("True", "False"):
+            out[k] = v == "True"
+        elif v == "":
+            out[k] = None
+        else:
+            try:
+                out[k] = int(v) if k == "case" else float(v)
+            except ValueError:
+                out[k] = v
+    return out
+
+
+def _save_spectra(out: Path, key: str, spectra: dict) -> None:
+    import numpy as np
+    folder = Path(out) / "spectra"
+    folder.mkdir(exist_ok=True)
+    np.savez(folder / f"{key}.npz", **{k: np.asarray(v) for k, v in spectra.items() if k != "error"})

@@ -1,0 +1,126 @@
+"""Sweeps: the grid, points.csv, resuming without recomputing, failing points, determinism,
+boundaries by bisection, transparency identification, and the Dask backend on loopback."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from studies.boundaries import bisect, find_all
+from studies.sweep import COLUMNS, Point, grid, run_sweep
+
+REQUIRED = ("case", "controller", "step", "controller_step", "delay_fwd", "delay_bwd", "coupling", "stable",
+            "diverged", "rms_eP", "rms_eF", "max_abs_eP", "max_abs_eF")
+
+
+def rows_of(path):
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def test_grid_is_the_product_and_symmetric_delays_pair_up():
+    pts = grid((1, 2), ("ndob", "occ"), (1e-3, 5e-4), delays=(0.0, 2e-3))
+    assert len(pts) == 16 and all(p.delay_fwd == p.delay_bwd for p in pts)
+    pts = grid((1,), ("ndob",), delays_fwd=(0.0, 1e-3), delays_bwd=(0.0, 2e-3, 3e-3))
+    assert {(p.delay_fwd, p.delay_bwd) for p in pts} == {(f, b) for f in (0.0, 1e-3) for b in (0.0, 2e-3, 3e-3)}
+    assert len({p.key for p in pts}) == len(pts)
+
+
+def test_sweep_writes_rows_resumes_and_records_failures(tmp_path):
+    out = tmp_path / "sweep"
+    good = [Point(1, "ndob"), Point(1, "mssmc", delay_fwd=1e-3, delay_bwd=1e-3)]
+    bad = Point(1, "ndob", delay_fwd=1.5e-3)   # not a whole number of 1 ms steps
+    rows = run_sweep(good + [bad], out, workers=2, progress=False)
+    assert len(rows) == 3 and set(REQUIRED) <= set(rows[0]) and list(rows[0]) == list(COLUMNS)
+    failed = [r for r in rows if r["status"] == "failed"]
+    assert len(failed) == 1 and "nearest valid: 0.001 or 0.002" in failed[0]["error"]
+    assert all(r["stable"] == "True" for r in rows if r["status"] != "failed")
+    first = rows_of(out / "points.csv")
+    # interrupted and re-run: nothing that finished is recomputed (the file is only appended to)
+    more = good + [Point(1, "occ", )]
+    rows = run_sweep(more, out, workers=1, progress=False)
+    again = rows_of(out / "points.csv")
+    assert again[:3] == first and len(again) == 4
+    assert json.loads((out / "points.json").read_text())[3]["controller"] == "occ"
+
+
+def test_identical_inputs_give_identical_rows(tmp_path):
+    p = [Point(2, "dc", t_end=12.0, delay_fwd=2e-3, delay_bwd=2e-3)]
+    a = run_sweep(p, tmp_path / "a", workers=1, progress=False)[0]
+    b = run_sweep(p, tmp_path / "b", workers=1, progress=False)[0]
+    assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
+
+
+def test_bisection_finds_the_crossing_with_few_evaluations():
+    calls = []
+
+    def stable_below_17(n):
+        calls.append(n)
+        return n < 17
+
+    assert bisect(stable_below_17, 0, 50) == (16, 17, len(calls))
+    assert len(calls) <= 2 + 6
+    assert bisect(lambda n: True, 0, 10)[:2] == (10, None)     # still stable at the top
+    assert bisect(lambda n: False, 1, 10)[:2] == (None, 1)     # unstable at once
+
+
+def test_delay_boundaries_on_the_real_loop_bracket_a_stable_and_an_unstable_point(tmp_path):
+    found = find_all((1,), ("ndob",), tmp_path / "b", step=1e-3, top=0.02, kinds=("delay", "delay_fwd"), workers=2)
+    by_kind = {b.kind: b for b in found}
+    sym, fwd = by_kind["delay"], by_kind["delay_fwd"]
+    assert sym.largest_stable is not None and sym.smallest_unstable == pytest.approx(sym.largest_stable + 1e-3)
+    # one-way delay in one direction only tolerates about the round trip of the symmetric one
+    assert fwd.largest_stable >= 1.5 * sym.largest_stable
+    rows = {(float(r["delay_fwd"]), float(r["delay_bwd"])): r for r in rows_of(tmp_path / "b" / "points.csv")}
+    assert rows[(sym.largest_stable, sym.largest_stable)]["stable"] == "True"
+    assert rows[(sym.smallest_unstable, sym.smallest_unstable)]["stable"] == "False"
+
+
+def test_transparency_of_the_proposed_controller_without_delay_is_near_ideal(tmp_path):
+    rows = run_sweep([Point(2, "ndob", excite=True), Point(2, "ndob", excite=True, delay_fwd=2e-3, delay_bwd=2e-3)],
+                     tmp_path / "t", workers=2, progress=False)
+    by_delay = {float(r["delay_fwd"]): r for r in rows}
+    assert all(r["stable"] == "True" for r in rows)
+    spectra = np.load(tmp_path / "t" / "spectra" / f"{by_delay[0.0]['key']}.npz")
+    assert np.all(spectra["coherence_vm"] > 0.99) and np.all(spectra["coherence_fh"] > 0.99)
+    # e_P, e_F -> 0 makes Z_t = (beta/alpha) Z_e: within 5 % over the band
+    assert np.max(np.abs(np.abs(spectra["ratio"]) - 1)) < 0.05
+    # the scalar error is the band mean of |log10 |ratio||, and the phase is near 0 too
+    assert float(by_delay[0.0]["transparency_error"]) == pytest.approx(np.mean(np.abs(np.log10(np.abs(spectra["ratio"])))))
+    assert np.max(np.abs(np.angle(spectra["ratio"], deg=True))) < 5
+
+
+def test_sweep_command_line(tmp_path):
+    out = tmp_path / "cli"
+    proc = subprocess.run([sys.executable, "-m", "studies", "sweep", "--case", "1", "--controller", "ndob,occ",
+                           "--delay", "0,0.02", "--out", str(out), "--no-progress"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    rows = rows_of(out / "points.csv")
+    assert len(rows) == 4 and sorted(r["stable"] for r in rows) == ["False", "False", "True", "True"]
+    bad = subprocess.run([sys.executable, "-m", "studies", "sweep", "--case", "3", "--out", str(out)],
+                         capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 3 and "case = 3: expected 1 or 2" in bad.stderr
+
+
+@pytest.mark.slow
+def test_dask_backend_gives_the_same_rows_as_the_local_one(tmp_path):
+    from distributed import LocalCluster
+    points = [Point(1, "ndob"), Point(1, "occ", delay_fwd=5e-3, delay_bwd=5e-3),
+              Point(1, "ndob", delay_fwd=1.5e-3)]
+    local = run_sweep(points, tmp_path / "local", workers=2, progress=False)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        remote = run_sweep(points, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
+
+    def comparable(rows):
+        return sorted(({k: v for k, v in r.items() if k != "wall_time_s"} for r in rows), key=lambda r: r["key"])
+
+    assert comparable(local) == comparable(remote)
+    assert {r["status"] for r in remote} == {"completed", "failed"}
