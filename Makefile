@@ -13,7 +13,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 # FMU name : script in fmus/
 FMUS := MasterPlant:fmu_master_plant SlavePlant:fmu_slave_plant Operator:fmu_operator \
         Environment:fmu_environment ControllerNDOB:fmu_controller_ndob ControllerOCC:fmu_controller_occ \
-        ControllerDC:fmu_controller_dc ControllerMSSMC:fmu_controller_mssmc
+        ControllerDC:fmu_controller_dc ControllerMSSMC:fmu_controller_mssmc Channel:fmu_channel
 FMU_FILES := $(foreach f,$(FMUS),$(FMU_DIR)/$(word 1,$(subst :, ,$(f))).fmu)
 
 .PHONY: all install fmus run test bench readme clean

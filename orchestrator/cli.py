@@ -18,7 +18,8 @@ CONTROLLERS = ("ndob", "occ", "dc", "mssmc")
 
 
 def _system_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped scenario name (default: case{N})")
+    p.add_argument("scenario", nargs="?", help="scenario TOML file or shipped scenario name (default: case{N}), "
+                   "or an SSP system (.ssp archive, folder with SystemStructure.ssd, .ssd file)")
     p.add_argument("--case", type=int, choices=(1, 2), help="the paper's simulation case")
     p.add_argument("--controller", choices=CONTROLLERS, help="bilateral controller (default: the scenario's)")
     p.add_argument("--placement", choices=("local", "remote"), help="site of the controller (default: local)")
@@ -37,11 +38,14 @@ def _system_args(p: argparse.ArgumentParser) -> None:
                    help="extra metrics window (T0, T1] in seconds, repeatable")
 
 
-def _configure(args):
+def _configure(args, **overrides):
     from orchestrator.run import variable_problems
+    options = dict(coupling=args.coupling, channel_fmus=getattr(args, "channel_fmus", False))
+    options.update(overrides)
     return configure(args.scenario, args.case, args.controller, args.placement, args.step, args.controller_step,
-                     args.delay, args.delay_fwd, args.delay_bwd, args.coupling, args.t_end, args.fmu_dir,
-                     tuple(args.sets), tuple(args.windows), args.record_every, check=variable_problems)
+                     args.delay, args.delay_fwd, args.delay_bwd, options["coupling"], args.t_end, args.fmu_dir,
+                     tuple(args.sets), tuple(args.windows), args.record_every, check=variable_problems,
+                     channel_fmus=options["channel_fmus"])
 
 
 def cmd_run(args) -> int:
@@ -66,6 +70,34 @@ def cmd_run(args) -> int:
         return EXIT_FAILED
     print(f"results in {out}/ (results.csv, summary.json, plot.png)", file=sys.stderr)
     return EXIT_OK
+
+
+def cmd_export_ssp(args) -> int:
+    from orchestrator.ssp import export_ssp, is_ssp
+    from orchestrator.scenario import resolve_scenario_path
+    source_is_ssp = args.scenario is not None and is_ssp(resolve_scenario_path(args.scenario))
+    # SSP has no connection delays: they go into Channel FMUs; the importers are Jacobi masters
+    coupling = args.coupling or (None if source_is_ssp else "jacobi")
+    system = _configure(args, coupling=coupling, channel_fmus=not source_is_ssp)
+    out = export_ssp(system, Path(args.out))
+    channels = f", delays in {', '.join(system.channel_fmus)}" if system.channel_fmus else ""
+    print(f"{out}: {len(system.components)} components, {len(system.connections)} connections{channels}; "
+          f"step {system.step!r} s, {system.start_time!r} to {system.stop_time!r} s, exported for {system.coupling}",
+          file=sys.stderr)
+    if system.coupling == "jacobi":
+        print("Jacobi importers (libcosim, ecos, fmpy.ssp) and `teleop run` of this file reproduce "
+              "`teleop run ... --coupling jacobi`", file=sys.stderr)
+    elif system.channel_fmus:
+        print("warning: its Channel FMUs are set for a Gauss-Seidel master (input_at_step_end = true); "
+              "a Jacobi importer (libcosim, ecos, fmpy.ssp) runs them one step short", file=sys.stderr)
+    return EXIT_OK
+
+
+def cmd_doctor(args) -> int:
+    from orchestrator.doctor import diagnose, report
+    checks = diagnose(Path(args.fmu_dir) if args.fmu_dir else DEFAULT_FMU_DIR, python=args.python)
+    print(report(checks))
+    return EXIT_OK if all(c.ok or not c.required for c in checks) else EXIT_FAILED
 
 
 def cmd_validate(args) -> int:
@@ -150,10 +182,21 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--no-plot", action="store_true", help="do not write plot.png")
     run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                      help="progress bar (default: on a terminal for long runs)")
+    run.add_argument("--channel-fmus", action="store_true",
+                     help="carry the delays in Channel FMUs instead of the master's connection delays (same results)")
     run.set_defaults(execute=cmd_run)
     val = sub.add_parser("validate", help="check a system without running it")
     _system_args(val)
+    val.add_argument("--channel-fmus", action="store_true", help="as for run")
     val.set_defaults(execute=cmd_validate)
+    exp = sub.add_parser("export-ssp", help="write a system as an SSP 1.0 archive for other FMI tools")
+    _system_args(exp)
+    exp.add_argument("--out", required=True, help="the SSP archive (*.ssp) or folder to write")
+    exp.set_defaults(execute=cmd_export_ssp)
+    doc = sub.add_parser("doctor", help="can this machine run the FMUs? what is missing, and how to fix it")
+    doc.add_argument("--fmu-dir", help=f"folder of the FMUs to try (default: {DEFAULT_FMU_DIR})")
+    doc.add_argument("--python", help="the host interpreter to try the FMUs in (default: this one)")
+    doc.set_defaults(execute=cmd_doctor)
     lst = sub.add_parser("list", help="list shipped scenarios and built FMUs")
     lst.add_argument("--fmu-dir")
     lst.set_defaults(execute=cmd_list)

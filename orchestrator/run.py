@@ -155,7 +155,8 @@ def summarize(system: System, recorder: Recorder, status: str, wall: float, roun
     summary["diverged"] = status in ("diverged", "discarded")
     summary["wall_time_s"] = round(wall, 3)
     summary.update(status=status, diverged_at=recorder.diverged_at, diverged_signal=recorder.diverged_signal,
-                   labels=system.labels, order=list(system.order), scenario=system.source, metrics=metrics)
+                   labels=system.labels, order=list(system.order), delays_via=system.delays_via,
+                   channel_fmus=list(system.channel_fmus), scenario=system.source, metrics=metrics)
     summary.update(extra)
     return summary
 

@@ -10,6 +10,12 @@ another one (tables merge key by key, other values replace). Arrays of tables
 
 Links between the sites "local" and "remote" get the one-way delays of [channel]
 (forward: local -> remote, backward: remote -> local) unless they give their own `delay`.
+`[channel] via` says what carries the delays: "connections" (the master's delay lines, the
+default) or "fmu" (a Channel FMU, `[channel] fmu`, on every delayed link; orchestrator/channels.py
+says why both give the same results); jitter, loss and seed need "fmu".
+
+Besides TOML scenario files, `configure` reads SSP 1.0 systems (orchestrator/ssp.py) into the
+same data, so both go through the same checks.
 """
 from __future__ import annotations
 
@@ -19,9 +25,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from orchestrator.channels import check_settings, insert_channels
+
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 SITES = ("local", "remote")
 COUPLINGS = ("jacobi", "gauss-seidel")
+DELAYS_VIA = ("connections", "fmu")
 STEP_TOLERANCE = 1e-9  # relative tolerance for "a whole multiple of the step"
 
 
@@ -83,6 +92,8 @@ class System:
     divergence_limits: dict[str, float]
     plots: tuple[dict, ...]
     labels: dict[str, Any]
+    delays_via: str = "connections"    # what carries the delays: the master's connections or Channel FMUs
+    channel_fmus: tuple[str, ...] = ()  # the Channel instances inserted for delays_via = "fmu"
 
     def component(self, name: str) -> Component:
         return next(c for c in self.components if c.name == name)
@@ -231,6 +242,10 @@ def build_system(data: dict, check=None, problems: list[str] | None = None) -> S
     channel = data.get("channel", {})
     delays = {d: _number(problems, f"channel.{d}", channel.get(d), 0.0, nonnegative=True)
               for d in ("forward", "backward")}
+    via = channel.get("via", "connections")
+    if via not in DELAYS_VIA:
+        problems.append(f"channel.via = {via!r}: expected one of {', '.join(DELAYS_VIA)}")
+    channel_settings = check_settings(channel, via, problems, _number)
 
     comps_raw = data.get("components", {})
     if not comps_raw:
@@ -258,6 +273,15 @@ def build_system(data: dict, check=None, problems: list[str] | None = None) -> S
             steps = 1
         components.append(Component(name, path, site, steps, starts.get(name, {})))
     by_name = {c.name: c for c in components}
+    # a system whose delays are Channel FMUs already (a loaded SSP) reports their delays
+    for direction in ("forward", "backward"):
+        carried = {by_name[n].start.get("delay") for n, d in channel.get("instances", {}).items()
+                   if d == direction and n in by_name}
+        if len(carried) > 1:
+            problems.append(f"the {direction} Channel FMUs carry different delays ({', '.join(map(repr, carried))} s): "
+                            f"expected one {direction} delay")
+        elif carried and isinstance(next(iter(carried)), (int, float)):
+            delays[direction] = float(next(iter(carried)))
 
     connections = []
     driven: dict[str, str] = {}
@@ -305,6 +329,13 @@ def build_system(data: dict, check=None, problems: list[str] | None = None) -> S
         repeated = sorted({o for o in order if order.count(o) > 1})
         if repeated:
             problems.append(f"system.order names instances more than once: {', '.join(repeated)}")
+
+    inserted: tuple[str, ...] = ()
+    if via == "fmu" and not problems:
+        channel_fmu = (fmu_dir / channel.get("fmu", "Channel.fmu")).resolve()
+        components, connections, order, inserted = insert_channels(
+            components, connections, list(order), coupling, channel_fmu, channel_settings, problems)
+        by_name = {c.name: c for c in components}
 
     signals = {}
     for name, terms in data.get("signals", {}).items():
@@ -356,6 +387,7 @@ def build_system(data: dict, check=None, problems: list[str] | None = None) -> S
         record_every=every, signals=signals,
         metrics=metrics, divergence_limit=limit, divergence_limits=limits,
         plots=tuple(data.get("plot", [])), labels=dict(data.get("labels", {})),
+        delays_via=via, channel_fmus=inserted,
     )
     if check is not None:
         problems += check(system)
@@ -386,26 +418,48 @@ def configure(scenario: str | None = None, case: int | None = None, controller: 
               delay: float | None = None, delay_fwd: float | None = None, delay_bwd: float | None = None,
               coupling: str | None = None, t_end: float | None = None, fmu_dir: str | None = None,
               sets: tuple[str, ...] = (), windows: tuple[str, ...] = (), record_every: int | None = None,
-              check=None) -> System:
-    """The System of a scenario file (or of the shipped `case{N}.toml`) with overrides applied.
+              check=None, channel_fmus: bool = False) -> System:
+    """The System of a scenario file (or of the shipped `case{N}.toml`, or of an SSP system)
+    with overrides applied.
 
     Each keyword maps to one flag of `teleop run`; `sets` are "instance.variable=value" start
     values, the value read as a TOML literal (a bare word is a string); `windows` are extra
-    metric windows "T0:T1" (the interval (T0, T1]). `check` as in
-    build_system; every problem is reported in one InvalidSystem.
+    metric windows "T0:T1" (the interval (T0, T1]); `channel_fmus` carries the delays in
+    Channel FMUs instead of the master's connections. `check` as in build_system; every
+    problem is reported in one InvalidSystem.
     """
     if scenario is None:
         if case is None:
             raise InvalidSystem(["give a scenario file or --case N"])
         scenario = f"case{case}"
     path = resolve_scenario_path(scenario)
-    data = load_file(path)
     problems: list[str] = []
-    if fmu_dir is not None:
+    from orchestrator.ssp import is_ssp
+    ssp = is_ssp(path)
+    if ssp:
+        from orchestrator.ssp import load_ssp
+        data, problems = load_ssp(path)
+        given = {"--case": case, "--controller": controller, "--placement": placement, "--delay": delay,
+                 "--delay-fwd": delay_fwd, "--delay-bwd": delay_bwd, "--fmu-dir": fmu_dir,
+                 "--channel-fmus": channel_fmus or None}
+        for flag, value in given.items():
+            if value is not None:
+                problems.append(f"{flag} {value!r}: applies to scenario files, not to the SSP system {path} (its FMUs "
+                                "are in the SSP and its delays in Channel FMUs: change them with "
+                                "--set INSTANCE.VARIABLE=VALUE, e.g. --set channel_fwd.delay=0.002)")
+        controller = placement = delay = delay_fwd = delay_bwd = None   # reported above, not applied
+    else:
+        data = load_file(path)
+        if channel_fmus:
+            data = set_dotted(data, "channel.via", "fmu")
+    if fmu_dir is not None and not ssp:
         data = set_dotted(data, "system.fmu_dir", str(Path(fmu_dir).resolve()))
     for key, value in (("step", step), ("coupling", coupling), ("stop_time", t_end)):
         if value is not None:
             data = set_dotted(data, f"system.{key}", value)
+    if ssp:
+        from orchestrator.ssp import resolve_step_hints
+        data = resolve_step_hints(data, problems)   # osp:StepSizeHint [s] -> steps of the (final) base step
     if delay is not None and (delay_fwd is not None or delay_bwd is not None):
         problems.append("give either --delay or --delay-fwd/--delay-bwd, not both")
     for key, value in (("forward", delay if delay is not None else delay_fwd),
@@ -460,4 +514,9 @@ def configure(scenario: str | None = None, case: int | None = None, controller: 
             problems.append(f"--window {item!r}: expected T0:T1 in seconds, e.g. 2:4.5")
     if extra:
         data = set_dotted(data, "metrics.windows", list(data.get("metrics", {}).get("windows", [])) + extra)
+    if ssp:
+        for key, what, flag in (("step", "step size (osp:FixedStepAlgorithm baseStepSize)", "--step"),
+                                ("stop_time", "stop time (DefaultExperiment stopTime)", "--t-end")):
+            if key not in data["system"]:
+                problems.append(f"{path}: the SSP gives no {what}: give {flag}")
     return build_system(data, check, problems)

@@ -17,7 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "build" / "fmus"
 FMU_NAMES = ("MasterPlant", "SlavePlant", "Operator", "Environment",
-             "ControllerNDOB", "ControllerOCC", "ControllerDC", "ControllerMSSMC")
+             "ControllerNDOB", "ControllerOCC", "ControllerDC", "ControllerMSSMC", "Channel")
 HARNESS = Path(__file__).with_name("fmu_harness.py")
 
 

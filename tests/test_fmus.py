@@ -35,11 +35,17 @@ def test_fmu_passes_fmpy_validate(name):
     assert validate_fmu(str(fmu_path(name))) == []
 
 
+# a Channel lane carries whatever signal it is wired to (rad, N, N/s, ...) unchanged: no unit of its own
+UNITLESS = {"Channel": {f"{p}{i}" for p in "uy" for i in range(1, 5)}}
+
+
 @pytest.mark.parametrize("name", FMU_NAMES)
 def test_every_variable_has_a_description_and_reals_a_unit(name):
     md = read_model_description(str(fmu_path(name)))
     missing_desc = [v.name for v in md.modelVariables if not v.description]
-    missing_unit = [v.name for v in md.modelVariables if v.type == "Real" and not v.unit]
+    missing_unit = [v.name for v in md.modelVariables if v.type == "Real" and not v.unit
+                    and v.name not in UNITLESS.get(name, ())]
+    assert UNITLESS.get(name, set()) <= {v.name for v in md.modelVariables}
     assert missing_desc == [] and missing_unit == []
     parameters = [v for v in md.modelVariables if v.causality == "parameter"]
     assert parameters and all(v.variability in ("fixed", "tunable") for v in parameters)

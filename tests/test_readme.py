@@ -12,7 +12,7 @@ def test_fmu_tables_match_the_fmus():
     text = README.read_text()
     names = [m.group(2) for m in BLOCK.finditer(text)]
     assert sorted(names) == sorted(["MasterPlant", "SlavePlant", "Operator", "Environment", "ControllerNDOB",
-                                    "ControllerOCC", "ControllerDC", "ControllerMSSMC"])
+                                    "ControllerOCC", "ControllerDC", "ControllerMSSMC", "Channel"])
     assert render(text) == text, "README tables are stale: run `make readme`"
 
 

@@ -124,3 +124,12 @@ def test_dask_backend_gives_the_same_rows_as_the_local_one(tmp_path):
 
     assert comparable(local) == comparable(remote)
     assert {r["status"] for r in remote} == {"completed", "failed"}
+
+
+def test_study_document_covers_every_case_and_controller():
+    text = (ROOT / "docs" / "STUDY.md").read_text()
+    for case in (1, 2):
+        for ctrl in ("ndob", "occ", "dc", "mssmc"):
+            assert f"| {case} | {ctrl} |" in text
+    for name in ("boundaries.png", "heatmap_case1.png", "heatmap_case2.png", "bode_case1.png", "bode_case2.png"):
+        assert (ROOT / "docs" / "figures" / name).stat().st_size > 10_000

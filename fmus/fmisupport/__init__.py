@@ -110,6 +110,15 @@ class Adapter:
         return root
 
     # -- life cycle and errors ----------------------------------------------------------------
+    def preview(self) -> None:
+        """Outputs from the parameters and inputs as they are now, for an importer that reads
+        them in initialization mode (libcosim and ecos propagate start values that way, FMI
+        2.0 allows it). Invalid parameters are left to exit_initialization to report."""
+        try:
+            self.initialize()
+        except (ValueError, ArithmeticError, ModelError):
+            pass
+
     def exit_initialization(self) -> None:
         try:
             self.initialize()
@@ -148,11 +157,16 @@ def fmu_class(adapter_cls, **options):
             self.author, self.license = "teleop-fmi", "MIT"
             self.description = (cls.__doc__ or "").strip()
             self.adapter = adapter_cls(self, **options)
+            self.initializing = False
 
         def setup_experiment(self, start_time, stop_time, tolerance):
             self.adapter.start_time = start_time
 
+        def enter_initialization_mode(self):
+            self.initializing = True
+
         def exit_initialization_mode(self):
+            self.initializing = False
             self.adapter.exit_initialization()
 
         def do_step(self, current_time, step_size):
@@ -169,6 +183,8 @@ def fmu_class(adapter_cls, **options):
         def get_real(self, vrs):
             # pythonfmu's version type-checks and goes through a lambda per variable; ours
             # reads the attributes directly (every variable here is attribute-backed)
+            if self.initializing:
+                self.adapter.preview()
             names = self.adapter.real_names
             return [getattr(self, names[vr]) for vr in vrs]
 
@@ -177,7 +193,8 @@ def fmu_class(adapter_cls, **options):
             for vr, value in zip(vrs, values):
                 setattr(self, names[vr], value)
 
-        for method in (__init__, setup_experiment, exit_initialization_mode, do_step, to_xml, get_real, set_real):
+        for method in (__init__, setup_experiment, enter_initialization_mode, exit_initialization_mode, do_step,
+                       to_xml, get_real, set_real):
             setattr(cls, method.__name__, method)
         abc.update_abstractmethods(cls)
         return cls
