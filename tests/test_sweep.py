@@ -18,6 +18,23 @@ REQUIRED = ("case", "controller", "step", "controller_step", "delay_fwd", "delay
             "diverged", "rms_eP", "rms_eF", "max_abs_eP", "max_abs_eF")
 
 
+@pytest.fixture(scope="module")
+def dask_scheduler():
+    from distributed import LocalCluster
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        yield cluster.scheduler_address
+
+
+@pytest.fixture(params=["local", "dask"])
+def backend(request):
+    """The same tests run on the local process pool and on a Dask cluster on loopback."""
+    if request.param == "local":
+        return {"workers": 2, "scheduler": None}
+    return {"workers": None, "scheduler": request.getfixturevalue("dask_scheduler")}
+
+
 def rows_of(path):
     with open(path, newline="") as handle:
         return list(csv.DictReader(handle))
@@ -31,11 +48,11 @@ def test_grid_is_the_product_and_symmetric_delays_pair_up():
     assert len({p.key for p in pts}) == len(pts)
 
 
-def test_sweep_writes_rows_resumes_and_records_failures(tmp_path):
+def test_sweep_writes_rows_resumes_and_records_failures(tmp_path, backend):
     out = tmp_path / "sweep"
     good = [Point(1, "ndob"), Point(1, "mssmc", delay_fwd=1e-3, delay_bwd=1e-3)]
     bad = Point(1, "ndob", delay_fwd=1.5e-3)   # not a whole number of 1 ms steps
-    rows = run_sweep(good + [bad], out, workers=2, progress=False)
+    rows = run_sweep(good + [bad], out, progress=False, **backend)
     assert len(rows) == 3 and set(REQUIRED) <= set(rows[0]) and list(rows[0]) == list(COLUMNS)
     failed = [r for r in rows if r["status"] == "failed"]
     assert len(failed) == 1 and "nearest valid: 0.001 or 0.002" in failed[0]["error"]
@@ -43,15 +60,15 @@ def test_sweep_writes_rows_resumes_and_records_failures(tmp_path):
     first = rows_of(out / "points.csv")
     # interrupted and re-run: nothing that finished is recomputed (the file is only appended to)
     more = good + [Point(1, "occ", )]
-    rows = run_sweep(more, out, workers=1, progress=False)
+    rows = run_sweep(more, out, progress=False, **backend)
     again = rows_of(out / "points.csv")
     assert again[:3] == first and len(again) == 4
     assert json.loads((out / "points.json").read_text())[3]["controller"] == "occ"
 
 
-def test_identical_inputs_give_identical_rows(tmp_path):
+def test_identical_inputs_give_identical_rows(tmp_path, backend):
     p = [Point(2, "dc", t_end=12.0, delay_fwd=2e-3, delay_bwd=2e-3)]
-    a = run_sweep(p, tmp_path / "a", workers=1, progress=False)[0]
+    a = run_sweep(p, tmp_path / "a", progress=False, **backend)[0]
     b = run_sweep(p, tmp_path / "b", workers=1, progress=False)[0]
     assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
 
@@ -69,8 +86,8 @@ def test_bisection_finds_the_crossing_with_few_evaluations():
     assert bisect(lambda n: False, 1, 10)[:2] == (None, 1)     # unstable at once
 
 
-def test_delay_boundaries_on_the_real_loop_bracket_a_stable_and_an_unstable_point(tmp_path):
-    found = find_all((1,), ("ndob",), tmp_path / "b", step=1e-3, top=0.02, kinds=("delay", "delay_fwd"), workers=2)
+def test_delay_boundaries_on_the_real_loop_bracket_a_stable_and_an_unstable_point(tmp_path, backend):
+    found = find_all((1,), ("ndob",), tmp_path / "b", step=1e-3, top=0.02, kinds=("delay", "delay_fwd"), **backend)
     by_kind = {b.kind: b for b in found}
     sym, fwd = by_kind["delay"], by_kind["delay_fwd"]
     assert sym.largest_stable is not None and sym.smallest_unstable == pytest.approx(sym.largest_stable + 1e-3)
@@ -81,9 +98,9 @@ def test_delay_boundaries_on_the_real_loop_bracket_a_stable_and_an_unstable_poin
     assert rows[(sym.smallest_unstable, sym.smallest_unstable)]["stable"] == "False"
 
 
-def test_transparency_of_the_proposed_controller_without_delay_is_near_ideal(tmp_path):
+def test_transparency_of_the_proposed_controller_without_delay_is_near_ideal(tmp_path, backend):
     rows = run_sweep([Point(2, "ndob", excite=True), Point(2, "ndob", excite=True, delay_fwd=2e-3, delay_bwd=2e-3)],
-                     tmp_path / "t", workers=2, progress=False)
+                     tmp_path / "t", progress=False, **backend)
     by_delay = {float(r["delay_fwd"]): r for r in rows}
     assert all(r["stable"] == "True" for r in rows)
     spectra = np.load(tmp_path / "t" / "spectra" / f"{by_delay[0.0]['key']}.npz")
@@ -108,16 +125,10 @@ def test_sweep_command_line(tmp_path):
     assert bad.returncode == 3 and "case = 3: expected 1 or 2" in bad.stderr
 
 
-@pytest.mark.slow
-def test_dask_backend_gives_the_same_rows_as_the_local_one(tmp_path):
-    from distributed import LocalCluster
-    points = [Point(1, "ndob"), Point(1, "occ", delay_fwd=5e-3, delay_bwd=5e-3),
-              Point(1, "ndob", delay_fwd=1.5e-3)]
+def test_dask_backend_gives_the_same_rows_as_the_local_one(tmp_path, dask_scheduler):
+    points = [Point(1, "ndob"), Point(1, "occ", delay_fwd=5e-3, delay_bwd=5e-3), Point(1, "ndob", delay_fwd=1.5e-3)]
     local = run_sweep(points, tmp_path / "local", workers=2, progress=False)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster:
-        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
-        remote = run_sweep(points, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
+    remote = run_sweep(points, tmp_path / "dask", scheduler=dask_scheduler, progress=False)
 
     def comparable(rows):
         return sorted(({k: v for k, v in r.items() if k != "wall_time_s"} for r in rows), key=lambda r: r["key"])
