@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from controllers.common import Commands, Law, Measurements, TaskSpace, force_feedback, position_feedback
+from controllers.common import Law, Measurements, TaskSpace, force_feedback, position_feedback
 from plant.params import check_ranges, param
 from plant.robot import nominal_task_mass
 

@@ -5,7 +5,6 @@ import json
 import shutil
 import subprocess
 import venv
-from pathlib import Path
 
 import pytest
 
