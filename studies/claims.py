@@ -123,8 +123,9 @@ def negate(result):
     return (math.inf if ratio == 0 else 1 / ratio), evidence
 
 
-def _verdict(case: int, claim: str, ratio: float, criterion: str, evidence: dict) -> Verdict:
-    ok = ratio >= 1
+def _verdict(case: int, claim: str, ratio: float, criterion: str, evidence: dict, strict: bool = False) -> Verdict:
+    """ratio >= 1 holds (ratio > 1 for a strict comparison such as "faster")."""
+    ok = ratio > 1 if strict else ratio >= 1
     margin = ratio if ok else (math.inf if ratio == 0 else 1 / ratio)
     return Verdict(case, claim, "reproduced" if ok else "not reproduced", criterion, evidence,
                    1e9 if not math.isfinite(margin) else float(f"{margin:.3g}"))
@@ -144,9 +145,8 @@ def _faster(case, claim, runs, fast, slow, signal) -> Verdict:
     unit = "m" if signal == "e_P" else "N"
     criterion = f"faster: the time after which |{signal}| stays within {band:g} {unit} is smaller for {fast} " \
                 f"than for {', '.join(slow)}"
-    if ratio == 1.0:
-        ratio = 0.999  # equal times: not faster
-    return _verdict(case, claim, ratio, criterion, {f"settle_time_s[{n}]": _fmt(v) for n, v in times.items()})
+    return _verdict(case, claim, ratio, criterion, {f"settle_time_s[{n}]": _fmt(v) for n, v in times.items()},
+                    strict=True)
 
 
 CONV = (f"converges to 0: mean |e| over the last {FINAL_WINDOW} s of the window <= max({ZERO_FRACTION:.0%} of "

@@ -13,18 +13,18 @@ def _g(x) -> str:
     return "never" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.3g}"
 
 
-def _clean(value):
+def clean(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
+        return {k: clean(v) for k, v in value.items()}
     return value
 
 
 def claims_table(claims: list[dict]) -> str:
     lines = ["| case | claim | verdict | margin | criterion | evidence |", "|---|---|---|---|---|---|"]
     for c in claims:
-        evidence = json.dumps(_clean(c["evidence"])).replace("|", "/")
+        evidence = json.dumps(clean(c["evidence"])).replace("|", "/")
         lines.append(f"| {c['case']} | {c['claim']} | **{c['verdict']}** | {c['margin']:.3g} | {c['criterion']} | "
                      f"`{evidence}` |")
     return "\n".join(lines)

@@ -17,7 +17,7 @@ import numpy as np
 
 from studies.claims import Run, judge
 from studies.figures import paper_figure
-from studies.narrative import _clean, claims_table, metrics_table, render
+from studies.narrative import clean, claims_table, metrics_table, render
 from studies.runs import Job, run_all
 
 CONTROLLERS = ("ndob", "occ", "dc", "mssmc")
@@ -163,12 +163,12 @@ def run_paper(out: Path, step: float = 1e-4, workers: int | None = None, progres
 
 
 def write_tables(out: Path, report: dict) -> None:
-    (out / "claims.json").write_text(json.dumps(_clean(report["claims"]), indent=2) + "\n")
+    (out / "claims.json").write_text(json.dumps(clean(report["claims"]), indent=2) + "\n")
     (out / "claims.md").write_text(claims_table(report["claims"]) + "\n")
-    (out / "metrics.json").write_text(json.dumps(_clean(report["metrics"]), indent=2) + "\n")
+    (out / "metrics.json").write_text(json.dumps(clean(report["metrics"]), indent=2) + "\n")
     (out / "metrics.md").write_text(metrics_table(report["metrics"]) + "\n")
     with open(out / "metrics.csv", "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(report["metrics"][0]))
         writer.writeheader()
         writer.writerows(report["metrics"])
-    (out / "report.json").write_text(json.dumps(_clean(report), indent=2) + "\n")
+    (out / "report.json").write_text(json.dumps(clean(report), indent=2) + "\n")
