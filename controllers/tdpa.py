@@ -20,12 +20,14 @@ remote (slave site), sample n: receives x_m'~, x_m~ and the master's input energ
     observer              E_out,S += dT max(P_S, 0),  E_in,S += dT max(-P_S, 0),  x_r += dT v
     sends F_s and E_in,S
 local (master site), sample n: receives F_s~ and E_in,S~;
-    displayed force       F_m = beta F_s~ (against the master's motion),  f_m' = -F_m
+    displayed force       F_m = beta F_s~ + b_c x_m' (against the master's motion),  f_m' = -F_m
     port power in         P_M = F_m x_m'
     passivity controller  (impedance type) if E_out,M + dT max(-P_M, 0) > E_in,S~, the force
                           is cut so that -dT P_M = E_in,S~ - E_out,M (F_m = -(that) / (dT x_m'))
     observer              E_in,M += dT max(P_M, 0),  E_out,M += dT max(-P_M, 0)
     sends x_m', x_m and E_in,M
+both ends, reserve        E_out <- max(E_out, E_in~ - E_res): what came in beyond E_res and was
+                          not spent counts as dissipated
 So neither end ever lets more energy out than came in at the other end, whatever the delay, its
 variation or packet loss: E_out,S(n) <= E_in,M(n - T_fwd), E_out,M(n) <= E_in,S(n - T_bwd), and
 the energy in the channel, E_in,M - E_out,M + E_in,S - E_out,S (the parts' `port_energy`
@@ -33,6 +35,23 @@ outputs added), is never negative. The costs: position drift (the controller act
 the drift correction lambda pulls the slave's reference x_r towards the master's position, and
 the passivity controller still limits what that may spend) and force attenuation at large
 delays. Defaults as for `pf-pd` (K_p = 2000 N/m, K_d = 200 N.s/m), lambda = 2 1/s.
+
+The port damping b_c and the reserve E_res. Pushing into the environment, the slave's force
+rises while the master's velocity travels and the slave's force comes back: the slave port
+wants F_s(t) x_m'(t - T_fwd), the master port took in F_s(t - T_bwd) x_m'(t), and with the drift
+correction's share the slave wants about 8 % more than arrived (Case II, 10 ms each way). With
+b_c = 0 both ports run dry every half period, the passivity controllers switch on most samples
+and the loop settles onto cycles of 3 or 6 forcing periods at 2-10 ms (measured with
+`--set controller.b_c=0`). The damping b_c x_m'^2, felt by the operator and counted as energy the operator
+puts in, covers that shortfall: at 10 ms, b_c = 2.5 N.s/m still ends in growing oscillation,
+5 N.s/m converges, 10 N.s/m (the default: twice that) leaves the passivity controllers idle
+once the motion repeats (at 10 ms and at 1 s; at 100 ms they still act on 78 % of the slave's
+samples and the loop converges all the same), for 0.3 N (10 N.s/m at 0.03 m/s) against an
+operator force of up to 10 N. What the damping adds would pile up in the ports without end, and a port could later
+release it all at once; the reserve E_res = 0.05 J bounds that. It is about what the slave
+port takes in per forcing period in Case II (0.048 J at 10 ms, the master port 0.080 J), and
+the passivity controllers stay idle with it (measured: the channel holds at most 0.10 J at
+10 ms, 0.23 J at 1 s with what is in flight).
 """
 from __future__ import annotations
 
@@ -55,6 +74,32 @@ class SlavePD:
 
     def __post_init__(self):
         check_ranges(self)
+
+
+@dataclass(frozen=True)
+class PortDamping:
+    b_c: float = param(10.0, "N.s/m", "damping the master port adds to the displayed force: energy the operator "
+                       "puts into the channel, the passivity controllers' margin", "nonnegative")
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+@dataclass(frozen=True)
+class Reserve:
+    reserve: float = param(0.05, "J", "most energy a port keeps unspent: what came in beyond it counts as "
+                           "dissipated, so no run can store up energy to release at once", "positive")
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
+RESERVE = ParameterGroup(Reserve, shared=True)
+
+
+def spent(e_out: float, received: float, reserve: float) -> float:
+    """A port's output energy after the surplus beyond the reserve is dissipated."""
+    return max(e_out, received - reserve)
 
 
 def limited_velocity(a: float, b: float, v: float, budget: float) -> float:
@@ -86,14 +131,14 @@ class Local(Part):
                Port("E_in_tx", "J", "energy the master port has put into the channel (sent)"),
                Port("port_energy", "J", "E_in,M - E_out,M: the master port's net energy into the channel"),
                Port("pc_force", "N", "force the passivity controller took away from the displayed force"))
-    parameters = (MASTER_MODEL, SCALING)
+    parameters = (ParameterGroup(PortDamping), RESERVE, MASTER_MODEL, SCALING)
 
-    def __init__(self, master: RobotParams, scaling: Scaling):
-        self.master, self.scaling = master, scaling
+    def __init__(self, damping: PortDamping, reserve: Reserve, master: RobotParams, scaling: Scaling):
+        self.damping, self.reserve, self.master, self.scaling = damping, reserve, master, scaling
 
     @classmethod
     def from_parameters(cls, read):
-        return cls(read(RobotParams, "master_"), read(Scaling))
+        return cls(read(PortDamping), read(Reserve), read(RobotParams, "master_"), read(Scaling))
 
     # state: (E_in,M, E_out,M)
     def _sample(self, energies, y, dt):
@@ -101,13 +146,13 @@ class Local(Part):
         p = self.master
         xd = p.l * qd_m
         e_in, e_out = energies
-        force = wanted = self.scaling.beta * F_s_rx
+        force = wanted = self.scaling.beta * F_s_rx + self.damping.b_c * xd
         out = dt * max(-force * xd, 0.0)
         if dt > 0 and e_out + out > E_in_rx and xd != 0.0:
             allowed = max(E_in_rx - e_out, 0.0)
             force, out = -allowed / (dt * xd), allowed
         e_in += dt * max(force * xd, 0.0)
-        e_out += out
+        e_out = spent(e_out + out, E_in_rx, self.reserve.reserve)
         outputs = (site_torque(p, q_m, qd_m, f_h, -force), xd, p.l * q_m, e_in, e_in - e_out, wanted - force)
         return (e_in, e_out), outputs
 
@@ -132,14 +177,14 @@ class Remote(Part):
                Port("port_energy", "J", "E_in,S - E_out,S: the slave port's net energy into the channel"),
                Port("x_r", "m", "the slave's position reference"),
                Port("pc_velocity", "m/s", "velocity the passivity controller took away from the command"))
-    parameters = (ParameterGroup(SlavePD), SLAVE_MODEL, SCALING)
+    parameters = (ParameterGroup(SlavePD), RESERVE, SLAVE_MODEL, SCALING)
 
-    def __init__(self, gains: SlavePD, slave: RobotParams, scaling: Scaling):
-        self.gains, self.slave, self.scaling = gains, slave, scaling
+    def __init__(self, gains: SlavePD, reserve: Reserve, slave: RobotParams, scaling: Scaling):
+        self.gains, self.reserve, self.slave, self.scaling = gains, reserve, slave, scaling
 
     @classmethod
     def from_parameters(cls, read):
-        return cls(read(SlavePD), read(RobotParams, "slave_"), read(Scaling))
+        return cls(read(SlavePD), read(Reserve), read(RobotParams, "slave_"), read(Scaling))
 
     # state: (E_in,S, E_out,S, x_r)
     def _sample(self, state, y, dt):
@@ -156,7 +201,7 @@ class Remote(Part):
             v = limited_velocity(ab * a, ab * c, v, max(E_in_rx - e_out, 0.0) / dt)
         force = a + c * v
         power = ab * force * v
-        e_out += dt * max(power, 0.0)
+        e_out = spent(e_out + dt * max(power, 0.0), E_in_rx, self.reserve.reserve)
         e_in += dt * max(-power, 0.0)
         x_r += dt * v
         outputs = (site_torque(p, q_s, qd_s, f_e, force), force, e_in, e_in - e_out, x_r, wanted - v)

@@ -6,8 +6,9 @@ Execution: every point is a co-simulation of the FMUs in a worker (a local proce
 default, one fresh interpreter per point; or a Dask cluster with `scheduler`). Each finished
 point is appended to points.csv at once, so an interrupted sweep loses nothing; running the
 same command again skips the points already in the file (a point is identified by the hash of
-its settings and of studies.stability.VERDICT_VERSION: a point judged by an earlier version of
-the verdict is run again). A failing point is recorded with its error and does not stop the sweep.
+its settings, of studies.stability.VERDICT_VERSION and of the FMUs' build stamps: a point judged
+by an earlier version of the verdict, or simulated with FMUs built from other model sources, is
+run again). A failing point is recorded with its error and does not stop the sweep.
 Identical settings give identical rows (the co-simulation is deterministic; only wall_time_s
 varies).
 """
@@ -26,7 +27,7 @@ from pathlib import Path
 from orchestrator import jsonio
 from orchestrator.system import tidy
 from studies.stability import VERDICT_VERSION
-from studies.system import case_constants
+from studies.system import DEFAULT_FMU_DIR, case_constants
 
 COLUMNS = ("case", "controller", "step", "controller_step", "delay_fwd", "delay_bwd", "coupling", "channel",
            "stable", "verdict", "factor", "factor_sigma", "rate", "needed_s", "simulated_s", "diverged",
@@ -36,6 +37,15 @@ COLUMNS = ("case", "controller", "step", "controller_step", "delay_fwd", "delay_
            "status", "error", "wall_time_s", "key")
 # the verdict's cap: a point still undecided at this simulated time is reported undecided
 CAP_S = 120.0
+
+
+def fmus_version(folder: Path = DEFAULT_FMU_DIR) -> str:
+    """Hash of the build stamps of the FMUs a sweep runs (fmus/build.py: a stamp changes with the
+    model sources bundled into the FMU): a cached point is only reused for the same models."""
+    digest = hashlib.sha1()
+    for stamp in sorted(Path(folder).glob(".*.stamp")):
+        digest.update(stamp.name.encode() + b"=" + stamp.read_bytes())
+    return digest.hexdigest()[:12]
 
 
 @dataclass(frozen=True)
@@ -51,6 +61,7 @@ class Point:
     excite: bool = False                      # multisine operator force for frequency-domain transparency
     sets: tuple[str, ...] = field(default_factory=tuple)
     channel: tuple[tuple[str, object], ...] = ()   # network model of the channel (KEY, VALUE), e.g. jitter
+    fmus: str = field(default_factory=fmus_version, compare=False)   # read where the point is made, not in a worker
 
     @property
     def stop_time(self) -> float:
@@ -60,8 +71,8 @@ class Point:
 
     @property
     def key(self) -> str:
-        """Hash of every setting the row depends on (also the defaults it resolves to), and of
-        the version of the stability verdict that judges it."""
+        """Hash of every setting the row depends on (also the defaults it resolves to), of the
+        version of the stability verdict that judges it and of the FMUs that simulate it."""
         settings = {**asdict(self), "stop_time": self.stop_time, "excitation": EXCITATION if self.excite else None,
                     "verdict_version": VERDICT_VERSION}
         return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]

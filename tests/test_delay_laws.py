@@ -18,13 +18,14 @@ from controllers.pd_damping import CouplingGains, DelayBounds, damping_margin
 from controllers.pd_damping import Local as PDLocal
 from controllers.tdpa import Local as TDPALocal
 from controllers.tdpa import Remote as TDPARemote
-from controllers.tdpa import SlavePD, limited_velocity
+from controllers.tdpa import PortDamping, Reserve, SlavePD, limited_velocity
 from controllers.wave import Local as WaveLocal
 from controllers.wave import Remote as WaveRemote
 from controllers.wave import SlaveTracking, WaveImpedance, waves_at_master
 from orchestrator.results import read_results
 from orchestrator.run import run_system
 from plant.robot import RobotParams
+from studies.sweep import Point, evaluate
 from studies.system import configure
 
 ROBOT = RobotParams(m0=5.0, m1=0.0, c_q=-8.0, c_qd=-20.0, g0=1.0, g1=0.0, l=0.5)
@@ -103,10 +104,13 @@ def test_limited_velocity_spends_exactly_the_budget():
         assert power == pytest.approx(budget, abs=1e-12) or (w == 0.0 and budget >= 0.0)
 
 
+RESERVE = Reserve(reserve=0.02)
+
+
 def _tdpa_pair(seed: int, lag: int, n: int, gains=SlavePD()):
     """Both TDPA parts through pure lag-sample delay lines with random robot motions."""
     rng = np.random.default_rng(seed)
-    local, remote = TDPALocal(ROBOT, SCALING), TDPARemote(gains, ROBOT, SCALING)
+    local, remote = TDPALocal(PortDamping(), RESERVE, ROBOT, SCALING), TDPARemote(gains, RESERVE, ROBOT, SCALING)
     ls, lo = local.start((0.0, 0.0, 0.0, 0.0, 0.0))
     rs, ro = remote.start((0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
     fwd, bwd = [lo] * lag, [ro] * lag
@@ -131,20 +135,26 @@ def test_tdpa_never_lets_more_energy_out_than_came_in(lag):
         assert e_out_m <= e_in_s_rx * (1 + 1e-12) + 1e-15
         assert lo[4] + ro[3] >= -1e-12                           # the channel's energy
         assert (lo[4], ro[3]) == (e_in_m - e_out_m, e_in_s - e_out_s)
+        # and neither keeps more unspent than its reserve
+        assert e_in_m_rx - e_out_s <= RESERVE.reserve * (1 + 1e-12) and e_in_s_rx - e_out_m <= RESERVE.reserve * (1 + 1e-12)
+
+
+def test_the_reserve_binds_in_these_random_motions():
+    """The reserve test above is not empty: the random motions put in more than it holds."""
+    budgets = [e_in_m_rx - rs[1] for _, rs, e_in_m_rx, *_ in _tdpa_pair(1, 20, 1500)]
+    assert max(budgets) == pytest.approx(RESERVE.reserve, rel=1e-9)
 
 
 def test_tdpa_observers_add_up_the_port_power():
     """Without any delay nor budget shortage the observers are the plain sums of the powers."""
-    history = _tdpa_pair(2, 1, 200, SlavePD(K_p=0.0, K_d=0.0, drift_gain=0.0))   # F_s = 0: no power at all
-    for ls, rs, *_ in history:
-        assert ls == (0.0, 0.0) and rs[:2] == (0.0, 0.0)
-    local = TDPALocal(ROBOT, SCALING)
+    damping = PortDamping(b_c=7.0)
+    local = TDPALocal(damping, Reserve(reserve=1e9), ROBOT, SCALING)
     state, out = local.start((0.0, 0.0, 0.0, 0.0, 0.0))
     total_in = 0.0
     for n in range(50):   # the slave's energy budget is large: the master's PC never acts
         qd = 0.1 * math.sin(n / 5)
         state, out = local.step(state, (0.0, qd, 0.0, 3.0, 1e9), DT)
-        p = SCALING.beta * 3.0 * ROBOT.l * qd
+        p = (SCALING.beta * 3.0 + damping.b_c * ROBOT.l * qd) * ROBOT.l * qd     # F_m = beta F_s~ + b_c x_m'
         total_in += DT * max(p, 0.0)
         assert out[5] == 0.0                                 # no force taken away
     assert state[0] == pytest.approx(total_in, rel=1e-12)
@@ -187,6 +197,15 @@ def test_the_passivity_based_channels_never_hold_negative_energy(tmp_path, contr
     energy = read_results(tmp_path / "run" / "results.csv")["channel_energy"]
     assert energy.min() >= -1e-9 * max(1.0, energy.max())
     assert energy.max() > 1e-3          # energy did go through the channel
+
+
+def test_tdpa_with_its_port_damping_settles_in_case_ii_at_10_ms():
+    """The delay where tdpa without port damping keeps a cycle of 6 forcing periods (b_c = 0,
+    tests/test_stability.py has that run at 2 ms): with the default damping the sweep's verdict
+    is stable and the channel never holds more than the two reserves and what is in flight."""
+    row = evaluate(Point(2, "tdpa", delay_fwd=0.01, delay_bwd=0.01))
+    assert row["verdict"] == "stable" and row["status"] == "completed", row
+    assert row["energy_min"] >= 0.0 and not row["energy_generated"]
 
 
 @pytest.mark.parametrize("controller", ["wave", "tdpa"])

@@ -34,7 +34,8 @@ last half of the windows, +- its standard error):
   2.6 (e_F) from the first window on, R_g over 6 s at round-off: a limit cycle at 33 Hz (period
   2 x 15 ms) locked to the sampling; ripple ratio 2.0 / 1.8. Unstable at 18.5 s. (Case I NDOB
   15 ms and OCC 17 ms lock the same way: q = 2.0 / 0.84 and 2.0 / 1.5.)
-- `teleop run --case 2 --controller tdpa --delay 2e-3 --t-end 120`: m_k repeat every 3 windows
+- `teleop run --case 2 --controller tdpa --delay 2e-3 --t-end 120 --set controller.b_c=0` (tdpa
+  without its port damping): m_k repeat every 3 windows
   (e_F: 0.021 of the scale); R_3 over 6 s at round-off: a cycle of 3 forcing periods. Unstable at
   60.5 s (undecided at 120 s before the subharmonic test).
 - zero delay, 60 s: R at round-off (<= 5e-14 of the scale) in every run; before that e_F falls by
@@ -62,13 +63,14 @@ SETTLE = {1: 0.0, 2: 4.5}        # Case II: the disturbances switch at 2 and 4.5
 
 # -- the one place that produces a run's series (adapt it when the orchestrator API changes) ---
 def simulate(case: int, controller: str, controller_step: float | None = None, delay: float = 0.0,
-             t_end: float = 12.0) -> dict:
+             t_end: float = 12.0, sets: tuple[str, ...] = ()) -> dict:
     """One co-simulation: time, e_P, e_F, the scales max |x_m| and max |f_h|, and whether it
     diverged."""
     from orchestrator.results import read_results
     from orchestrator.run import run_system
     from studies.system import configure
-    system = configure(case=case, controller=controller, controller_step=controller_step, delay=delay, t_end=t_end)
+    system = configure(case=case, controller=controller, controller_step=controller_step, delay=delay, t_end=t_end,
+                       sets=sets)
     with tempfile.TemporaryDirectory(prefix="teleop-stability-") as folder:
         result = run_system(system, Path(folder), progress=False, plot=False)
         data = read_results(Path(folder) / "results.csv")
@@ -77,7 +79,7 @@ def simulate(case: int, controller: str, controller_step: float | None = None, d
 
 
 # -- real runs, shared between tests ------------------------------------------------------------
-RUNS = {   # name: (case, controller, controller step, one-way delay both ways, t_end)
+RUNS = {   # name: (case, controller, controller step, one-way delay both ways, t_end[, settings])
     "c2_occ_9ms": (2, "occ", 9e-3, 0.0, 90.0),
     "c2_occ_12ms": (2, "occ", 12e-3, 0.0, 40.0),
     "c2_occ_13ms": (2, "occ", 13e-3, 0.0, 30.0),
@@ -85,7 +87,7 @@ RUNS = {   # name: (case, controller, controller step, one-way delay both ways, 
     "c2_ndob_11ms": (2, "ndob", 11e-3, 0.0, 34.0),
     "c2_mssmc_15ms": (2, "mssmc", 15e-3, 0.0, 24.0),
     "c1_ndob_delay_20ms": (1, "ndob", None, 20e-3, 8.0),
-    "c2_tdpa_delay_2ms": (2, "tdpa", None, 2e-3, 64.0),
+    "c2_tdpa_undamped_delay_2ms": (2, "tdpa", None, 2e-3, 64.0, ("controller.b_c=0",)),
     **{f"c{case}_{k}_0": (case, k, None, 0.0, {1: 12.0, 2: 24.0}[case])
        for case in (1, 2) for k in ("ndob", "occ", "dc", "mssmc")},
 }
@@ -97,15 +99,14 @@ def runs():
 
     def get(name):
         if name not in cache:
-            case, controller, h, delay, t_end = RUNS[name]
-            cache[name] = simulate(case, controller, h, delay, t_end)
+            cache[name] = simulate(*RUNS[name])
         return cache[name]
     return get
 
 
 def verdict_of(name, run, until=None, final=False, sampling=True, replay=False):
     """judge (or, replay=True, earliest) on the run cut at `until`, scales from the cut series."""
-    case, _, h, _, _ = RUNS[name]
+    case, _, h, *_ = RUNS[name]
     n = len(run["t"]) if until is None else int(np.searchsorted(run["t"], until + 1e-9))
     errors = {"e_P": run["e_P"][:n], "e_F": run["e_F"][:n]}
     scales = {"e_P": float(np.max(np.abs(run["x_m"][:n]))), "e_F": float(np.max(np.abs(run["f_h"][:n])))}
@@ -403,8 +404,8 @@ def test_case2_tdpa_2ms_delay_is_a_cycle_of_three_forcing_periods(runs):
     period repeat every 3 windows for ever (the fit per period stays uncertain: "undecided" at
     120 s without the subharmonic test); R over 6 s is at round-off from about 40 s; unstable at
     60.5 s."""
-    run = runs("c2_tdpa_delay_2ms")
-    first = verdict_of("c2_tdpa_delay_2ms", run, replay=True)
+    run = runs("c2_tdpa_undamped_delay_2ms")
+    first = verdict_of("c2_tdpa_undamped_delay_2ms", run, replay=True)
     assert first.verdict == UNSTABLE and not run["diverged"], first.reason
     assert "with 3 times the forcing period" in first.reason and first.needed_s <= 64.0
     for s in first.signals.values():

@@ -155,3 +155,17 @@ def test_a_new_version_of_the_verdict_makes_a_cached_point_run_again(monkeypatch
     before = point.key
     monkeypatch.setattr(sweep, "VERDICT_VERSION", sweep.VERDICT_VERSION + 1)
     assert point.key != before
+
+
+def test_fmus_built_from_other_sources_make_a_cached_point_run_again(tmp_path):
+    """The key follows the FMUs' build stamps (fmus/build.py rewrites a stamp when the sources
+    bundled into that FMU change), and only them."""
+    (tmp_path / ".ControllerTDPALocal.stamp").write_text("a" * 64)
+    (tmp_path / "notes.txt").write_text("not a stamp")
+    first = Point(2, "tdpa", fmus=sweep.fmus_version(tmp_path))
+    (tmp_path / "notes.txt").write_text("changed")
+    assert Point(2, "tdpa", fmus=sweep.fmus_version(tmp_path)).key == first.key
+    (tmp_path / ".ControllerTDPALocal.stamp").write_text("b" * 64)
+    again = Point(2, "tdpa", fmus=sweep.fmus_version(tmp_path))
+    assert again.key != first.key and again == first        # the same settings, other models
+    assert Point(2, "tdpa").fmus == sweep.fmus_version()    # by default the FMUs the sweep runs
