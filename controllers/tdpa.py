@@ -51,7 +51,8 @@ operator force of up to 10 N. What the damping adds would pile up in the ports w
 release it all at once; the reserve E_res = 0.05 J bounds that. It is about what the slave
 port takes in per forcing period in Case II (0.048 J at 10 ms, the master port 0.080 J), and
 the passivity controllers stay idle with it (measured: the channel holds at most 0.10 J at
-10 ms, 0.23 J at 1 s with what is in flight).
+10 ms, 0.23 J at 1 s with what is in flight; with 0.002 J the master's acts on 5.6 % of the
+samples at 10 ms, and the loop converges all the same).
 """
 from __future__ import annotations
 

@@ -252,9 +252,9 @@ class _Part:
     own = ()
 
     def __init__(self, part, part_cls, name: str):
-        bad = [p.name for p in part_cls.inputs + part_cls.outputs if p.type != "Real"]
+        bad = [p.name for p in part_cls.inputs if p.type != "Real"]
         if bad:
-            raise UnsupportedSystem(f"{name}: ports {', '.join(bad)} are not Real (the loop's state is a float vector)")
+            raise UnsupportedSystem(f"{name}: inputs {', '.join(bad)} are not Real (the loop's state is a float vector)")
         self.part, self.name = part, name
         self.inputs = tuple(p.name for p in part_cls.inputs)
         self.outputs = tuple(p.name for p in part_cls.outputs)
@@ -276,11 +276,11 @@ class _Part:
 
     def start(self, t, inputs):
         state, outputs = self.part.start(tuple(inputs))
-        return self._flat(state), list(outputs)
+        return self._flat(state), [float(y) for y in outputs]   # a Boolean or Integer output as its number
 
     def step(self, t, dt, state, own, inputs):
         state, outputs = self.part.step(self._build(state), tuple(inputs), dt)
-        return self._flat(state), list(outputs)
+        return self._flat(state), [float(y) for y in outputs]
 
 
 # -- numpy arrays through the scalar models ----------------------------------------------------

@@ -81,8 +81,8 @@ invisible to R.
 
 **Subharmonic.** A sustained oscillation with a period of k P (k >= 2) gives R whose maxima per
 period repeat every k windows: the fit per period has a large scatter and stays "uncertain" for
-ever (measured: tdpa in Case II settles onto cycles of 3 P at 2 ms delay and 6 P at 10 ms; with
-this test they were "undecided" at 120 s). So when the sampling grid divides P and R is not
+ever (measured: tdpa without its port damping, b_c = 0, in Case II settles onto cycles of 3 P at
+2 ms delay and 6 P at 10 ms; without this test they were "undecided" at 120 s). So when the sampling grid divides P and R is not
 decisive, for k = 2 .. SUBHARMONIC_MAX = 8: if R_k(t) = e(t) - e(t - k P) is at round-off or
 decaying (the error repeats with k P), R's maxima over windows of k P are assessed as above (per
 k P, the factor then reported per P as its k-th root): holding -> unstable ("subharmonic"),

@@ -326,6 +326,16 @@ def test_the_paper_laws_without_delay_are_stable_both_ways(case, law):
         assert abs(a.rho - v.factor) <= FACTOR_TOLERANCE, (a.rho, v.factor)
 
 
+def test_pd_damping_at_100_ms_is_the_dominant_multiplier():
+    """pd-damping (its Boolean output damping_condition carried as its number) with 100 ms each
+    way: the delay lines hold 2 x 100 samples of its positions; fitted over 20 s as above."""
+    system = configure(case=1, controller="pd-damping", delay=0.1, t_end=20.0)
+    a = linear(system, 1)
+    v = verdict(1, Loop(system).simulate())
+    assert v.verdict == "stable" and a.stable and a.converged
+    assert abs(a.rho - v.factor) <= FACTOR_TOLERANCE, (a.rho, v.factor)
+
+
 def test_jacobi_coupling_too():
     """Jacobi adds a step on every link (and the loop its pending outputs): same agreement
     (measured 0.56744 both, against 0.56741 under Gauss-Seidel)."""

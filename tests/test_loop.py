@@ -2,7 +2,8 @@
 state as a vector with a one-step map.
 
 The loop must reproduce orchestrator.run.run_system of the same System to ~1e-9 relative on
-e_P, e_F, x_m, x_s, f_h, f_e: for the paper's four laws and pf-pd, without and with delays
+e_P, e_F, x_m, x_s, f_h, f_e: for the paper's four laws and the two-site ones (pf-pd, wave, tdpa,
+pd-damping, whose Boolean output the loop carries as its number), without and with delays
 (both directions, several steps, so that the delay lines are real shift registers), with a
 controller step of several base steps, the central law at the remote site, and Jacobi coupling.
 Measured: bitwise equal on x_m, x_s, f_h, f_e; e_P, e_F within 4e-14 of their scale (the derived
@@ -22,7 +23,7 @@ from orchestrator.run import run_system
 from reference.loop import Loop, UnsupportedSystem, compile_structure, flatten, unflatten
 from studies.system import configure
 
-LAWS = ("ndob", "occ", "dc", "mssmc", "pf-pd")
+LAWS = ("ndob", "occ", "dc", "mssmc", "pf-pd", "wave", "tdpa", "pd-damping")
 SIGNALS = ("e_P", "e_F", "master.x", "slave.x", "operator.f", "environment.f")
 TOLERANCE = 1e-9
 
