@@ -246,6 +246,12 @@ class _Contact:
         return state, self._publish(t + dt, inputs)
 
 
+def _numbers(outputs) -> list:
+    """A part's outputs with its Boolean and Integer ones as floats (Reals pass as they are: floats,
+    or arrays in the vectorised evaluation)."""
+    return [float(y) if isinstance(y, (bool, int, np.bool_, np.integer)) else y for y in outputs]
+
+
 class _Part:
     """A controller part (controllers/parts.py), as fmus/fmisupport/controller_fmu.py."""
 
@@ -276,11 +282,11 @@ class _Part:
 
     def start(self, t, inputs):
         state, outputs = self.part.start(tuple(inputs))
-        return self._flat(state), [float(y) for y in outputs]   # a Boolean or Integer output as its number
+        return self._flat(state), _numbers(outputs)
 
     def step(self, t, dt, state, own, inputs):
         state, outputs = self.part.step(self._build(state), tuple(inputs), dt)
-        return self._flat(state), [float(y) for y in outputs]
+        return self._flat(state), _numbers(outputs)
 
 
 # -- numpy arrays through the scalar models ----------------------------------------------------
