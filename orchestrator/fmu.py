@@ -308,8 +308,10 @@ class FmuComponent:
         self._api.enter_initialization(start_time, stop_time)
         self._dll = self._fmu.dll
         self._c = self._fmu.component
-        self._setters = {k: getattr(self._dll, f"{prefix}Set{k}") for k in self._in}
-        self._getters = {k: getattr(self._dll, f"{prefix}Get{k}") for k in self._out}
+        # per C type: buffers, the C function and its name (for errors), fixed for the run
+        self._push = [(typed, getattr(self._dll, f"{prefix}Set{k}"), f"{prefix}Set{k}") for k, typed in self._in.items()]
+        self._pull = [(typed, getattr(self._dll, f"{prefix}Get{k}"), f"{prefix}Get{k}") for k, typed in self._out.items()]
+        self._step_function = f"{prefix}DoStep"
 
     def _apply_start_values(self) -> None:
         for name, value in self._start.items():
@@ -332,24 +334,28 @@ class FmuComponent:
         self.pull_outputs()
 
     def push_inputs(self) -> None:
-        prefix, call = self._api.prefix, self._api.set_call
-        for kind, typed in self._in.items():
-            if kind == "String":
+        call, c = self._api.set_call, self._c
+        for typed, setter, function in self._push:
+            if typed.kind == "String":
                 for j, i in enumerate(typed.positions):
                     typed.buffer[j] = self.strings.text(self.inputs[i]).encode("utf-8")
             elif not self._real_only_in:
                 # integer and Boolean values arrive as exact whole numbers in the float array
                 typed.view[:] = self.inputs[typed.positions]
-            self._check(f"{prefix}Set{kind}", call(self._setters[kind], self._c, typed))
+            status = call(setter, c, typed)
+            if status:
+                self._check(function, status)
 
     def pull_outputs(self) -> None:
-        prefix, call = self._api.prefix, self._api.get_call
-        for kind, typed in self._out.items():
-            self._check(f"{prefix}Get{kind}", call(self._getters[kind], self._c, typed))
-            if kind == "String":
+        call, c = self._api.get_call, self._c
+        for typed, getter, function in self._pull:
+            status = call(getter, c, typed)
+            if status:
+                self._check(function, status)
+            if typed.kind == "String":
                 for j, i in enumerate(typed.positions):
                     self.outputs[i] = self.strings.index((typed.buffer[j] or b"").decode("utf-8", "replace"))
-            elif kind == "Boolean":
+            elif typed.kind == "Boolean":
                 self.outputs[typed.positions] = typed.view != 0
             elif not self._real_only_out:
                 self.outputs[typed.positions] = typed.view
@@ -359,7 +365,8 @@ class FmuComponent:
         simulation: a normal early end."""
         self.time = time
         status, terminate = self._api.do_step(self._c, time, step)
-        status = self._check(f"{self._api.prefix}DoStep", status)
+        if status:
+            status = self._check(self._step_function, status)
         return status != DISCARD and not terminate
 
     def close(self) -> None:
