@@ -10,6 +10,9 @@ the same run (absolute numbers depend on the machine, the ratios much less).
    Target: <= 3 us per FMU step above the raw loop.
 3. Peak resident memory of a 600 s run at 1 ms (a child process). Target: < 200 MB.
 
+Every timing is the best of REPEATS runs, the runs of the quantities a ratio compares taken in
+turn, so that a passing load on the machine shifts neither side alone.
+
 Writes bench.md and bench.json into --out and prints the table.
 """
 from __future__ import annotations
@@ -24,6 +27,16 @@ from pathlib import Path
 from orchestrator import jsonio
 
 CONTROLLERS = ("ndob", "occ", "dc", "mssmc")
+REPEATS = 3
+
+
+def best_of(measures: dict, repeats: int = REPEATS) -> dict:
+    """{label: the least of `repeats` values of measure()}, the measures called in turn."""
+    values = {label: [] for label in measures}
+    for _ in range(repeats):
+        for label, measure in measures.items():
+            values[label].append(measure())
+    return {label: min(v) for label, v in values.items()}
 
 
 def cosim_seconds_per_sim_second(controller: str, step: float, t_end: float) -> float:
@@ -88,7 +101,7 @@ def _raw_loop(system, steps: int):
     return elapsed, y
 
 
-def master_overhead_us(controller: str, steps: int, repeats: int = 3) -> dict:
+def master_overhead_us(controller: str, steps: int, repeats: int = REPEATS) -> dict:
     """(master loop - raw ctypes loop) per FMU step, same FMUs, same exchange, no recording;
     best of `repeats` for each, alternating, to keep other load on the machine out."""
     from studies.system import configure
@@ -123,19 +136,22 @@ def sweep_throughput(n_points: int = 8) -> dict:
 def channel_cost(t_end: float = 5.0) -> dict:
     """Wall time per simulated second of Case II with pd-damping (two sites, all links of the
     channel busy) at 100 ms: constant delay (the baseline), a random network model on the
-    master's connections, and the same model in Channel FMUs; ratios to the baseline."""
+    master's connections, and the same model in Channel FMUs; ratios to the baseline (each the
+    best of REPEATS)."""
     from orchestrator.run import run_system
     from studies.system import configure
     random = ("jitter=0.01", 'loss_model="gilbert-elliott"', "ge_p_gb=0.01", "ge_p_bg=0.19", "seed=1")
     variants = {"constant delay": dict(), "network model (connections)": dict(channel=random),
                 "network model (Channel FMUs)": dict(channel=random, channel_fmus=True)}
-    out = {}
-    for label, extra in variants.items():
+
+    def measure(extra):
         system = configure(case=2, controller="pd-damping", delay=0.1, t_end=t_end, **extra)
         with tempfile.TemporaryDirectory() as folder:
             started = time.perf_counter()
             run_system(system, Path(folder), progress=False, plot=False)
-            out[label] = (time.perf_counter() - started) / t_end
+            return (time.perf_counter() - started) / t_end
+
+    out = best_of({label: (lambda extra=extra: measure(extra)) for label, extra in variants.items()})
     base = out["constant delay"]
     return {label: {"s_per_s": v, "ratio": v / base} for label, v in out.items()}
 
@@ -193,9 +209,10 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rows, report = [], {"machine": {"python": sys.version.split()[0]}}
     for controller in CONTROLLERS:
-        mono = monolithic_seconds_per_sim_second(controller, 1e-3, args.t_end)
-        co1 = cosim_seconds_per_sim_second(controller, 1e-3, args.t_end)
-        co01 = cosim_seconds_per_sim_second(controller, 1e-4, args.t_end / 5)
+        best = best_of({"mono": lambda: monolithic_seconds_per_sim_second(controller, 1e-3, args.t_end),
+                        "co1": lambda: cosim_seconds_per_sim_second(controller, 1e-3, args.t_end),
+                        "co01": lambda: cosim_seconds_per_sim_second(controller, 1e-4, args.t_end / 5)})
+        mono, co1, co01 = best["mono"], best["co1"], best["co01"]
         rows.append({"controller": controller, "cosim_1ms_s_per_s": co1, "cosim_0.1ms_s_per_s": co01,
                      "monolithic_1ms_s_per_s": mono, "ratio_1ms": co1 / mono})
         print(f"{controller}: co-sim 1 ms {co1:.3f} s/s, 0.1 ms {co01:.3f} s/s, monolithic {mono:.3f} s/s, "
