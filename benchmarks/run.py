@@ -10,8 +10,10 @@ the same run (absolute numbers depend on the machine, the ratios much less).
    Target: <= 3 us per FMU step above the raw loop.
 3. Peak resident memory of a 600 s run at 1 ms (a child process). Target: < 200 MB.
 
-Every timing is the best of REPEATS runs, the runs of the quantities a ratio compares taken in
-turn, so that a passing load on the machine shifts neither side alone.
+Every timing is the best of REPEATS runs (the master overhead, a small difference of two large
+times: of 7), the runs of the quantities a ratio compares taken in turn, so that a passing load
+on the machine shifts neither side alone. Measured on this machine: single runs of the overhead
+scatter between 2.5 and 7.4 us, the peak memory between 61 and 134 MB (the same run).
 
 Writes bench.md and bench.json into --out and prints the table.
 """
@@ -101,7 +103,7 @@ def _raw_loop(system, steps: int):
     return elapsed, y
 
 
-def master_overhead_us(controller: str, steps: int, repeats: int = REPEATS) -> dict:
+def master_overhead_us(controller: str, steps: int, repeats: int = 7) -> dict:
     """(master loop - raw ctypes loop) per FMU step, same FMUs, same exchange, no recording;
     best of `repeats` for each, alternating, to keep other load on the machine out."""
     from studies.system import configure
