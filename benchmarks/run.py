@@ -13,7 +13,7 @@ the same run (absolute numbers depend on the machine, the ratios much less).
 Every timing is the best of REPEATS runs (the master overhead, a small difference of two large
 times: of 7), the runs of the quantities a ratio compares taken in turn, so that a passing load
 on the machine shifts neither side alone. Measured on this machine: single runs of the overhead
-scatter between 2.5 and 7.4 us, the peak memory between 61 and 134 MB (the same run).
+scatter between 2.5 and 7.4 us.
 
 Writes bench.md and bench.json into --out and prints the table.
 """
@@ -190,13 +190,17 @@ def boundary_methods(controllers=CONTROLLERS) -> dict:
 
 
 def peak_memory_mb(t_end: float) -> float:
-    code = ("import resource, tempfile, pathlib\n"
+    """Peak resident memory of a child process running Case II for t_end. Read from VmHWM, the
+    peak of the child's own address space: Linux carries a process's ru_maxrss over fork and
+    exec, so the child's would include this process's size (measured: 86-159 MB inside
+    `make bench` against 46 MB from a small parent)."""
+    code = ("import tempfile, pathlib\n"
             "from orchestrator.run import run_system\n"
             "from studies.system import configure\n"
             f"s = configure(case=2, controller='ndob', step=1e-3, t_end={t_end})\n"
             "with tempfile.TemporaryDirectory() as d:\n"
             "    run_system(s, pathlib.Path(d), progress=False, plot=False)\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+            "print(next(l for l in open('/proc/self/status') if l.startswith('VmHWM:')).split()[1])\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return int(proc.stdout.split()[-1]) / 1024.0
 
