@@ -108,16 +108,20 @@ def master_overhead_us(controller: str, steps: int, repeats: int = 7) -> dict:
     best of `repeats` for each, alternating, to keep other load on the machine out."""
     from studies.system import configure
     system = configure(case=2, controller=controller, step=1e-3, t_end=steps * 1e-3)
-    masters, raws = [], []
-    for _ in range(repeats):
-        t_master, final_master = _master_loop(system, steps)
-        t_raw, final_raw = _raw_loop(system, steps)
-        masters.append(t_master)
-        raws.append(t_raw)
+    finals = {}
+
+    def timed(label, loop):
+        def measure():
+            elapsed, finals[label] = loop(system, steps)
+            return elapsed
+        return measure
+
+    best = best_of({"master": timed("master", _master_loop), "raw": timed("raw", _raw_loop)}, repeats)
+    final_master, final_raw = finals["master"], finals["raw"]
     agree = bool(abs(final_master - final_raw).max() <= 1e-12 * max(1.0, abs(final_raw).max()))
     n_calls = steps * len(system.components)
-    return {"master_s": min(masters), "raw_s": min(raws), "fmu_steps": n_calls,
-            "overhead_us_per_fmu_step": (min(masters) - min(raws)) / n_calls * 1e6, "same_result": agree}
+    return {"master_s": best["master"], "raw_s": best["raw"], "fmu_steps": n_calls,
+            "overhead_us_per_fmu_step": (best["master"] - best["raw"]) / n_calls * 1e6, "same_result": agree}
 
 
 def sweep_throughput(n_points: int = 8) -> dict:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from plant.params import check_ranges, param
+from plant.params import Checked, param
 from plant.robot import RobotParams
 
 
@@ -61,22 +61,19 @@ COMMAND_UNITS = {
 
 
 @dataclass(frozen=True)
-class Scaling:
+class Scaling(Checked):
     """The control objectives' scalings (7): e_P = x_m - alpha x_s -> 0, e_F = f_h + beta f_e -> 0.
     The paper's values are the defaults; every law takes them from here."""
 
     alpha: float = param(1.0, "1", "position scaling alpha in e_P = x_m - alpha x_s", "positive")
     beta: float = param(0.2, "1", "force scaling beta in e_F = f_h + beta f_e", "positive")
 
-    def __post_init__(self):
-        check_ranges(self)
-
 
 _SCALING = {f.name: f for f in fields(Scaling)}
 
 
 @dataclass(frozen=True)
-class TeleopModel:
+class TeleopModel(Checked):
     """What a model-based controller knows of the plant: robots, contact models, scalings (7).
     Its defaults for the contact parameters follow the operator and environment models of the
     system (metadata same_as), its scalings are Scaling's."""
@@ -90,9 +87,6 @@ class TeleopModel:
     k_e: float = param(100.0, "N/m", "environment stiffness k_e", "nonnegative", same_as="environment.k")
     alpha: float = field(default=_SCALING["alpha"].default, metadata=_SCALING["alpha"].metadata)
     beta: float = field(default=_SCALING["beta"].default, metadata=_SCALING["beta"].metadata)
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 SCALAR_MODEL_FIELDS = tuple(f.name for f in fields(TeleopModel) if f.name not in ("master", "slave"))

@@ -21,12 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from controllers.common import Commands, Law, Measurements, TaskSpace
-from plant.params import check_ranges, param
+from plant.params import Checked, param
 from plant.robot import inertia, passive_torque
 
 
 @dataclass(frozen=True)
-class NDOBGains:
+class NDOBGains(Checked):
     l1: float = param(100.0, "rad/s", "gain of NDOB1 (position channel)", "positive")
     l2: float = param(100.0, "rad/s", "gain of NDOB2 (force channel)", "positive")
     k_PD: float = param(40.0, "1/s", "position controller derivative gain", "nonnegative")
@@ -35,9 +35,6 @@ class NDOBGains:
     knows_f_r_dot: bool = field(default=True, metadata={
         "unit": "", "description": "true: F_F uses the measured f_rh' and f_re' (the paper); "
                                    "false: NDOB2 must absorb them"})
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 class NDOB(Law):

@@ -13,20 +13,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from controllers.common import Law, Measurements, TaskSpace, force_feedback, position_feedback
-from plant.params import check_ranges, param
+from plant.params import Checked, param
 from plant.robot import nominal_task_mass
 
 
 @dataclass(frozen=True)
-class OCCGains:
+class OCCGains(Checked):
     g_m: float = param(100.0, "rad/s", "WDOB gain (cut-off) of the master", "positive")
     g_s: float = param(100.0, "rad/s", "WDOB gain (cut-off) of the slave", "positive")
     k_PD: float = param(40.0, "1/s", "position controller derivative gain", "nonnegative")
     k_PP: float = param(400.0, "1/s2", "position controller proportional gain", "nonnegative")
     k_F: float = param(100.0, "1/s", "force controller gain k_F (C_F = k_F / b_h)", "nonnegative")
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 class OCC(Law):

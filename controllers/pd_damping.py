@@ -36,12 +36,12 @@ from dataclasses import dataclass
 from controllers.common import Scaling
 from controllers.parts import MASTER_MODEL, SLAVE_MODEL, ParameterGroup, Port
 from controllers.twosite import SCALING, EnergyPort, site_torque
-from plant.params import check_ranges, param
+from plant.params import Checked, param
 from plant.robot import RobotParams
 
 
 @dataclass(frozen=True)
-class CouplingGains:
+class CouplingGains(Checked):
     K_m: float = param(400.0, "N/m", "spring to the slave's delayed position, at the master (task space)",
                        "nonnegative")
     K_s: float = param(2000.0, "N/m", "spring to the master's delayed position, at the slave (task space)",
@@ -49,19 +49,13 @@ class CouplingGains:
     B_m: float = param(100.0, "N.s/m", "damping injected at the master", "nonnegative")
     B_s: float = param(200.0, "N.s/m", "damping injected at the slave", "nonnegative")
 
-    def __post_init__(self):
-        check_ranges(self)
-
 
 @dataclass(frozen=True)
-class DelayBounds:
+class DelayBounds(Checked):
     delay_fwd_max: float = param(0.0, "s", "upper bound of a variable forward delay (0: constant delays)",
                                  "nonnegative")
     delay_bwd_max: float = param(0.0, "s", "upper bound of a variable backward delay (0: constant delays)",
                                  "nonnegative")
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 COUPLING = ParameterGroup(CouplingGains, shared=True)

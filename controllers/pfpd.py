@@ -21,25 +21,19 @@ from dataclasses import dataclass
 from controllers.common import Scaling
 from controllers.parts import MASTER_MODEL, SLAVE_MODEL, ParameterGroup, Port
 from controllers.twosite import SCALING, EnergyPort, site_torque
-from plant.params import check_ranges, param
+from plant.params import Checked, param
 from plant.robot import RobotParams
 
 
 @dataclass(frozen=True)
-class ReflectionGains:
+class ReflectionGains(Checked):
     b_m: float = param(20.0, "N.s/m", "damping injected at the master", "nonnegative")
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 @dataclass(frozen=True)
-class TrackingGains:
+class TrackingGains(Checked):
     K_p: float = param(2000.0, "N/m", "slave position gain (task space)", "nonnegative")
     K_d: float = param(200.0, "N.s/m", "slave velocity gain (task space)", "nonnegative")
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 class Local(EnergyPort):

@@ -62,37 +62,28 @@ from dataclasses import dataclass
 from controllers.common import Scaling
 from controllers.parts import MASTER_MODEL, SLAVE_MODEL, ParameterGroup, Part, Port
 from controllers.twosite import SCALING, site_torque
-from plant.params import check_ranges, param
+from plant.params import Checked, param
 from plant.robot import RobotParams
 
 
 @dataclass(frozen=True)
-class SlavePD:
+class SlavePD(Checked):
     K_p: float = param(2000.0, "N/m", "slave position gain (task space)", "nonnegative")
     K_d: float = param(200.0, "N.s/m", "slave velocity gain (task space)", "nonnegative")
     drift_gain: float = param(2.0, "1/s", "drift correction lambda: pull the slave's reference towards the "
                               "master's position", "nonnegative")
 
-    def __post_init__(self):
-        check_ranges(self)
-
 
 @dataclass(frozen=True)
-class PortDamping:
+class PortDamping(Checked):
     b_c: float = param(10.0, "N.s/m", "damping the master port adds to the displayed force: energy the operator "
                        "puts into the channel, the passivity controllers' margin", "nonnegative")
 
-    def __post_init__(self):
-        check_ranges(self)
-
 
 @dataclass(frozen=True)
-class Reserve:
+class Reserve(Checked):
     reserve: float = param(0.05, "J", "most energy a port keeps unspent: what came in beyond it counts as "
                            "dissipated, so no run can store up energy to release at once", "positive")
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 RESERVE = ParameterGroup(Reserve, shared=True)

@@ -45,26 +45,20 @@ from dataclasses import dataclass
 from controllers.common import Scaling
 from controllers.parts import MASTER_MODEL, SLAVE_MODEL, ParameterGroup, Port
 from controllers.twosite import SCALING, EnergyPort, site_torque
-from plant.params import check_ranges, param
+from plant.params import Checked, param
 from plant.robot import RobotParams
 
 
 @dataclass(frozen=True)
-class WaveImpedance:
+class WaveImpedance(Checked):
     b: float = param(100.0, "N.s/m", "wave impedance b of the channel", "positive")
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 @dataclass(frozen=True)
-class SlaveTracking:
+class SlaveTracking(Checked):
     B_s: float = param(400.0, "N.s/m", "slave velocity controller gain", "positive")
     drift_gain: float = param(2.0, "1/s", "drift correction lambda: pull towards the master's position",
                               "nonnegative")
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 WAVE = ParameterGroup(WaveImpedance, shared=True)

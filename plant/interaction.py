@@ -10,17 +10,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from plant.params import check_ranges, param
+from plant.params import Checked, param
 
 
 @dataclass(frozen=True)
-class ImpedanceParams:
+class ImpedanceParams(Checked):
     b: float = param(200.0, "N.s/m", "damping of the spring-damper contact model", "nonnegative")
     k: float = param(100.0, "N/m", "stiffness of the spring-damper contact model", "nonnegative")
     x0: float = param(0.0, "m", "balance position where the contact force is zero")
-
-    def __post_init__(self):
-        check_ranges(self)
 
 
 def interaction_force(p: ImpedanceParams, f_r: float, x: float, xd: float) -> float:

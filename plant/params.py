@@ -31,6 +31,13 @@ def param(default, unit: str, description: str, allowed: str = "finite", same_as
     return field(default=default, metadata=metadata)
 
 
+class Checked:
+    """Base of a parameter record (a dataclass of `param` fields): checked when made."""
+
+    def __post_init__(self):
+        check_ranges(self)
+
+
 def check_ranges(record, prefix: str = "") -> None:
     """Raise ParameterError for the first field of `record` outside its allowed range."""
     for f in fields(record):

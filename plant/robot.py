@@ -18,11 +18,11 @@ import math
 from dataclasses import dataclass
 
 from plant.integrate import substeps
-from plant.params import ParameterError, check_ranges, param
+from plant.params import Checked, ParameterError, param
 
 
 @dataclass(frozen=True)
-class RobotParams:
+class RobotParams(Checked):
     m0: float = param(5.0, "kg.m2", "inertia m(q) = m0 + m1 cos(q): constant part", "positive")
     m1: float = param(0.0, "kg.m2", "inertia m(q) = m0 + m1 cos(q): amplitude, |m1| < m0")
     c_q: float = param(-8.0, "N.m.s/rad2", "Coriolis/centrifugal c(q, qd) = c_q q + c_qd qd: q coefficient")
@@ -32,7 +32,7 @@ class RobotParams:
     l: float = param(0.5, "m", "lever arm: distance from the shaft to the contact point", "positive")
 
     def __post_init__(self):
-        check_ranges(self)
+        super().__post_init__()
         if abs(self.m1) >= self.m0:
             raise ParameterError(f"m1 = {self.m1!r}: expected |m1| < m0 = {self.m0!r} so that m(q) > 0")
 
