@@ -35,8 +35,10 @@ fmus3: $(STAMP)
 run: fmus
 	$(BIN)/teleop run --case 2 --controller ndob --out $(OUT)/case2_ndob
 
+# in parallel, one worker per core (pytest-xdist); runs several tests need are computed once per
+# session (tests/conftest.py: once, paper_runs, built_fmu)
 test: fmus fmus3
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n auto tests
 
 bench: fmus
 	$(BIN)/python -m benchmarks.run --out $(OUT)/bench

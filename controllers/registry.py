@@ -11,26 +11,24 @@ only through the channel.
 """
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
-
-from controllers import pd_damping, pfpd, tdpa, wave
-from controllers.dc import DC, DCGains
-from controllers.mssmc import MSSMC, MSSMCGains
-from controllers.ndob import NDOB, NDOBGains
-from controllers.occ import OCC, OCCGains
-from controllers.parts import continuous
+from functools import cached_property
 
 ROLES = ("central", "local", "remote")
 
 
 @dataclass(frozen=True)
 class LawEntry:
+    """A law by the names of its parts in its module, imported only when the parts are asked
+    for: an FMU loads its own law's module, not every law's."""
     name: str                  # the CLI's name
     fmu: str                   # FMU model name (a two-site law: + "Local", "Remote")
     title: str
-    central: type | None = None
-    local: type | None = None
-    remote: type | None = None
+    module: str                # the law's module
+    central: tuple[str, str] | None = None   # a central law: its Law and gains classes
+    local: str | None = None   # a two-site law: its part classes
+    remote: str | None = None
 
     def __post_init__(self):
         if (self.central is None) == (self.local is None or self.remote is None):
@@ -41,8 +39,17 @@ class LawEntry:
         return self.central is None
 
     @property
+    def roles(self) -> tuple[str, ...]:
+        return ("local", "remote") if self.two_site else ("central",)
+
+    @cached_property
     def parts(self) -> dict[str, type]:
-        return {"central": self.central} if self.central else {"local": self.local, "remote": self.remote}
+        module = importlib.import_module(self.module)
+        if self.two_site:
+            return {"local": getattr(module, self.local), "remote": getattr(module, self.remote)}
+        from controllers.parts import continuous
+        law_cls, gains_cls = (getattr(module, name) for name in self.central)
+        return {"central": continuous(law_cls, gains_cls)}
 
     def fmu_name(self, role: str) -> str:
         return self.fmu if role == "central" else self.fmu + role.capitalize()
@@ -56,21 +63,21 @@ class LawEntry:
 
 LAWS = {entry.name: entry for entry in (
     LawEntry("ndob", "ControllerNDOB", "the paper's composite nonlinear controller with nonlinear disturbance "
-             "observers, eq. (27)-(34)", central=continuous(NDOB, NDOBGains)),
+             "observers, eq. (27)-(34)", "controllers.ndob", central=("NDOB", "NDOBGains")),
     LawEntry("occ", "ControllerOCC", "oblique coordinate control with workspace disturbance observers, eq. (10)-(14)",
-             central=continuous(OCC, OCCGains)),
+             "controllers.occ", central=("OCC", "OCCGains")),
     LawEntry("dc", "ControllerDC", "diagonalization control with modal-space disturbance observers, eq. (18)-(21)",
-             central=continuous(DC, DCGains)),
+             "controllers.dc", central=("DC", "DCGains")),
     LawEntry("mssmc", "ControllerMSSMC", "modal-space sliding mode control, eq. (24)-(25)",
-             central=continuous(MSSMC, MSSMCGains)),
+             "controllers.mssmc", central=("MSSMC", "MSSMCGains")),
     LawEntry("pf-pd", "ControllerPFPD", "position-force PD: force reflection at the master, PD position tracking "
-             "at the slave", local=pfpd.Local, remote=pfpd.Remote),
+             "at the slave", "controllers.pfpd", local="Local", remote="Remote"),
     LawEntry("wave", "ControllerWave", "wave-variable (scattering) teleoperation with position-drift correction",
-             local=wave.Local, remote=wave.Remote),
+             "controllers.wave", local="Local", remote="Remote"),
     LawEntry("tdpa", "ControllerTDPA", "position-force teleoperation with the time-domain passivity approach on "
-             "the channel", local=tdpa.Local, remote=tdpa.Remote),
+             "the channel", "controllers.tdpa", local="Local", remote="Remote"),
     LawEntry("pd-damping", "ControllerPDDamping", "delayed position-position PD with damping injection",
-             local=pd_damping.Local, remote=pd_damping.Remote),
+             "controllers.pd_damping", local="Local", remote="Remote"),
 )}
 DELAY_ROBUST = ("wave", "tdpa", "pd-damping")   # the delay-robust two-site laws
 PAPER = ("ndob", "occ", "dc", "mssmc")   # the paper's four, in its order

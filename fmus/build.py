@@ -87,7 +87,7 @@ def targets(scratch: Path, fmi: int = 2) -> list[Target]:
     out = [Target(name, ROOT / "fmus" / f"{script}.py", (ROOT / "fmus" / f"{script}.py").read_text())
            for name, script in PLANT_SCRIPTS.items()]
     for entry in LAWS.values():
-        for role in entry.parts:
+        for role in entry.roles:
             name = entry.fmu_name(role)
             text = TEMPLATE.format(name=name, title=entry.title, role_text=ROLE_TEXT[role], law=entry.name,
                                    role=role)

@@ -21,15 +21,16 @@ terminateSimulation).
 from __future__ import annotations
 
 import ctypes
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import calloc, free
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+from orchestrator.unpack import model_description, release, unpacked
 
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 OK, WARNING, DISCARD, FATAL = 0, 1, 2, 4
@@ -93,12 +94,12 @@ class VariableInfo:
 
 def fmi_version(path: Path) -> str:
     """"2.0" or "3.0" (the model description's fmiVersion)."""
-    return read_model_description(str(path)).fmiVersion
+    return model_description(path).fmiVersion
 
 
 def describe(path: Path) -> dict[str, VariableInfo]:
     """The FMU's variables by name."""
-    md = read_model_description(str(path))
+    md = model_description(path)
     return {v.name: VariableInfo(v.name, v.causality, v.variability, v.type, v.start,
                                  v.unit or "", v.description or "", md.fmiVersion, tuple(v.shape or ()))
             for v in md.modelVariables}
@@ -237,16 +238,17 @@ class FmuComponent:
         self.log: list[str] = []
         self.time = 0.0
         self.strings = strings or StringTable()
-        md = read_model_description(str(self.path))
+        md = model_description(self.path)
         self.fmi_version = md.fmiVersion
         self.variables = {v.name: v for v in md.modelVariables}
-        self._unzipdir = extract(str(self.path))
+        unzipdir, self._private_unzipdir = unpacked(self.path)
+        self._unzipdir = str(unzipdir)
         try:
             self._api = (_Fmi3 if md.fmiVersion.startswith("3.") else _Fmi2)(self, md)
             self._in = self._group(self.input_names)
             self._out = self._group(self.output_names)
         except ValueError as err:
-            shutil.rmtree(self._unzipdir, ignore_errors=True)
+            release(unzipdir, self._private_unzipdir)
             raise FmuCallError(name, "(reading the model description)", 0.0, 4, [str(err)]) from None
         self._fmu = self._api.fmu
         self._start = dict(start)
@@ -384,4 +386,4 @@ class FmuComponent:
             except FMICallException as err:  # after a failed call terminate may fail too: keep it in the log
                 self.log.append(f"[close] {err}")
             self._fmu.freeInstance()
-        shutil.rmtree(self._unzipdir, ignore_errors=True)
+        release(Path(self._unzipdir), self._private_unzipdir)

@@ -76,19 +76,28 @@ def advance(p: RobotParams, disturbance, t0: float, q: float, qd: float, tau: fl
 
     `disturbance(t)` is d(t), evaluated at each stage time; internal steps are equal and no
     longer than max_step, their times t0 + i*h come from the step counter i.
+
+    This is `acceleration` inlined into the four stages, with every operation in the same order
+    (tests/test_plant.py holds it bitwise to outputs saved from the plain version): the
+    plant's integration is most of an FMU step's cost. `math` is read at call time, so the
+    reference loop's array evaluation (reference/loop.py) still reaches it.
     """
     n = substeps(interval, max_step)
     h = interval / n
+    half, sixth = 0.5 * h, h / 6.0
+    sin, cos = math.sin, math.cos
+    m0, m1, c_q, c_qd, g0, g1 = p.m0, p.m1, p.c_q, p.c_qd, p.g0, p.g1
+    lf = p.l * f_ext
     for i in range(n):
         t = t0 + i * h
-        tm = t + 0.5 * h
+        tm = t + half
         d0, dm, d1 = disturbance(t), disturbance(tm), disturbance(t + h)
-        a1 = acceleration(p, q, qd, tau, f_ext, d0)
-        q2, v2 = q + 0.5 * h * qd, qd + 0.5 * h * a1
-        a2 = acceleration(p, q2, v2, tau, f_ext, dm)
-        q3, v3 = q + 0.5 * h * v2, qd + 0.5 * h * a2
-        a3 = acceleration(p, q3, v3, tau, f_ext, dm)
+        a1 = (tau - (lf + (c_q * q + c_qd * qd) * qd + (g0 + g1 * sin(q))) - d0) / (m0 + m1 * cos(q))
+        q2, v2 = q + half * qd, qd + half * a1
+        a2 = (tau - (lf + (c_q * q2 + c_qd * v2) * v2 + (g0 + g1 * sin(q2))) - dm) / (m0 + m1 * cos(q2))
+        q3, v3 = q + half * v2, qd + half * a2
+        a3 = (tau - (lf + (c_q * q3 + c_qd * v3) * v3 + (g0 + g1 * sin(q3))) - dm) / (m0 + m1 * cos(q3))
         q4, v4 = q + h * v3, qd + h * a3
-        a4 = acceleration(p, q4, v4, tau, f_ext, d1)
-        q, qd = q + h / 6.0 * (qd + 2 * v2 + 2 * v3 + v4), qd + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+        a4 = (tau - (lf + (c_q * q4 + c_qd * v4) * v4 + (g0 + g1 * sin(q4))) - d1) / (m0 + m1 * cos(q4))
+        q, qd = q + sixth * (qd + 2 * v2 + 2 * v3 + v4), qd + sixth * (a1 + 2 * a2 + 2 * a3 + a4)
     return q, qd

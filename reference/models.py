@@ -92,7 +92,7 @@ def law_name(system: System) -> str:
     if name in LAWS:
         return name
     fmu = system.component("controller").fmu.stem
-    return next(e.name for e in LAWS.values() for role in e.parts if e.fmu_name(role) == fmu)
+    return next(e.name for e in LAWS.values() for role in e.roles if e.fmu_name(role) == fmu)
 
 
 def parts_of(system: System) -> dict:

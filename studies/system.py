@@ -82,7 +82,7 @@ def add_controller(data: dict, name: str, placement: str | None, problems: list[
     components = dict(data.get("components", {}))
     connections = list(data.get("connections", []))
     record = list(data.get("record", {}).get("variables", []))
-    instance = {role: entry.instance(role) for role in entry.parts}
+    instance = {role: entry.instance(role) for role in entry.roles}
     if entry.two_site and placement not in (None, "local"):
         problems.append(f"placement = {placement!r}: {name} has a local and a remote part (placement applies to "
                         "central controllers)")

@@ -14,10 +14,12 @@ import math
 import numpy as np
 import pytest
 
+from conftest import every_step
 from orchestrator.results import read_results
 from orchestrator.run import run_system
 from studies.system import configure
 from reference import continuous, models, monolithic
+from studies.paper import main_jobs
 
 CONTROLLERS = ("ndob", "occ", "dc", "mssmc")
 BREAKS = (2.0, 4.5)  # Case II disturbance switches
@@ -89,10 +91,13 @@ def test_jacobi_is_less_accurate_than_gauss_seidel_at_the_same_step(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("case", [1, 2])
 @pytest.mark.parametrize("controller", CONTROLLERS)
-def test_step_1e4_reproduces_the_continuous_reference_within_2_percent(tmp_path, case, controller):
-    system, result, data = cosim(tmp_path, case=case, controller=controller, step=1e-4)
-    assert result.status == "completed"
-    ref = continuous.simulate(models.teleop(system), data["time"], BREAKS)
-    for signal, col in (("e_P", 7), ("e_F", 8)):
-        assert abs(rms(data[signal]) / rms(ref[:, col]) - 1) <= 0.02, signal
-    assert result.summary["rms_eP"] == pytest.approx(rms(data["e_P"]), rel=1e-12)
+def test_step_1e4_reproduces_the_continuous_reference_within_2_percent(paper_runs, case, controller):
+    # the paper reproduction's run (tests/test_paper.py), at every step; computed once per session
+    job = every_step(next(j for j in main_jobs(1e-4) if (j.case, j.controller) == (case, controller)))
+    reply = paper_runs([job])[job.key]
+    assert reply["status"] == "completed", reply.get("error")
+    data, ref = reply["series"], reply["reference"]
+    assert len(data["time"]) == reply["summary"]["n_steps"] + 1
+    for signal in ("e_P", "e_F"):
+        assert abs(rms(data[signal]) / rms(ref[signal]) - 1) <= 0.02, signal
+    assert reply["summary"]["rms_eP"] == pytest.approx(rms(data["e_P"]), rel=1e-12)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -329,19 +330,16 @@ def typed_system(folder: Path, source: str) -> str:
 
 
 @pytest.fixture(scope="module")
-def typed(tmp_path_factory):
+def typed(tmp_path_factory, built_fmu):
     """TypedSource3 (FMI 3.0, built here with pythonfmu3's plain API) and test_foreign_fmus's
-    TypedSource and TypedSink (FMI 2.0)."""
+    TypedSource and TypedSink (FMI 2.0, the same builds)."""
     from test_foreign_fmus import SINK, SOURCE
     folder = tmp_path_factory.mktemp("typed3")
     for tool, name, text in (("pythonfmu3", "TypedSource3", SOURCE3), ("pythonfmu", "TypedSource", SOURCE),
                              ("pythonfmu", "TypedSink", SINK)):
-        script = folder / f"{name.lower()}_script.py"
-        script.write_text(textwrap.dedent(text))
-        proc = subprocess.run([sys.executable, "-m", tool, "build", "-f", str(script), "-d", str(folder)],
-                              capture_output=True, text=True, cwd=folder, timeout=300,
-                              env=dict(os.environ, PYTHONDONTWRITEBYTECODE="1"))
-        assert proc.returncode == 0, proc.stdout + proc.stderr
+        fmu = built_fmu(tool, textwrap.dedent(text))
+        assert fmu.name == f"{name}.fmu"
+        shutil.copy(fmu, folder)
     assert validate_fmu(str(folder / "TypedSource3.fmu")) == []
     return folder
 

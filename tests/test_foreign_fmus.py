@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -164,16 +165,13 @@ signals = ["source.n", "sink.twice", "sum"]
 
 
 @pytest.fixture(scope="module")
-def foreign(tmp_path_factory):
+def foreign(tmp_path_factory, built_fmu):
     """The three FMUs, built by pythonfmu from the scripts above, and a system file using two."""
     folder = tmp_path_factory.mktemp("foreign")
     for name, text in (("TypedSource", SOURCE), ("TypedSink", SINK), ("Stair", STAIR)):
-        script = folder / f"{name.lower()}_script.py"
-        script.write_text(textwrap.dedent(text))
-        proc = subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script), "-d", str(folder)],
-                              capture_output=True, text=True, cwd=folder, timeout=300,
-                              env=dict(os.environ, PYTHONDONTWRITEBYTECODE="1"))
-        assert proc.returncode == 0, proc.stdout + proc.stderr
+        fmu = built_fmu("pythonfmu", textwrap.dedent(text))
+        assert fmu.name == f"{name}.fmu"
+        shutil.copy(fmu, folder)
     system = folder / "typed.toml"
     system.write_text(SYSTEM.format(fmu_dir=folder))
     return folder

@@ -8,13 +8,14 @@ its threshold, fails here.
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 
+import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, every_step
 from studies.claims import judge
 from studies.paper import main_jobs, reference_agreement
-from studies.runs import run_all
 
 R, N = "reproduced", "not reproduced"
 EXPECTED = {  # (case, claim): (verdict, smallest margin accepted)
@@ -37,12 +38,22 @@ EXPECTED = {  # (case, claim): (verdict, smallest margin accepted)
 }
 
 
+def decimated(reply: dict, every: int) -> dict:
+    """A reply recorded at every step as the same job recorded every `every` steps would be
+    (the recorder writes rows k = 0, every, 2 every, ...; the reference's solver steps do not
+    depend on the times it is asked for)."""
+    return {**reply, "job": replace(reply["job"], record_every=every),
+            "series": {k: np.asarray(v)[::every] for k, v in reply["series"].items()},
+            "reference": {k: np.asarray(v)[::every] for k, v in reply["reference"].items()}}
+
+
 @pytest.fixture(scope="module")
-def main_runs(tmp_path_factory):
-    results = run_all(main_jobs(1e-4), tmp_path_factory.mktemp("paper"), workers=2, progress=False)
+def main_runs(paper_runs):
+    jobs = main_jobs(1e-4)
+    results = paper_runs([every_step(j) for j in jobs])
     failed = {k: r.get("error") for k, r in results.items() if r["status"] == "failed"}
     assert not failed, failed
-    return {(r["job"].case, r["job"].controller): r for r in results.values()}
+    return {(j.case, j.controller): decimated(results[j.key], j.record_every) for j in jobs}
 
 
 @pytest.fixture(scope="module")

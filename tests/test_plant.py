@@ -6,7 +6,9 @@ tanh solution of q'' = (A + K q'^2)/m0), from an independent high-accuracy integ
 """
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from scipy.integrate import solve_ivp
 from plant.integrate import substeps
 from plant.interaction import ImpedanceParams, interaction_force
 from plant.params import ParameterError
+from plant.profiles import ProfileSpec, make_profile
 from plant.robot import (RobotParams, acceleration, advance, coriolis, gravity, inertia,
                          nominal_task_mass, passive_torque, task_mass)
 
@@ -292,3 +295,19 @@ def test_impedance_rejects_bad_parameters(kwargs, name):
 def test_impedance_accepts_zero_damping_and_stiffness():
     p = ImpedanceParams(b=0.0, k=0.0)
     assert interaction_force(p, 2.0, 5.0, 7.0) == 2.0
+
+
+def test_the_lean_rk4_is_bitwise_the_plain_one():
+    """plant.robot.advance inlines `acceleration` for speed; its outputs equal, bit for bit, those
+    the plain version (acceleration called per stage) gave, saved once in tests/data."""
+    saved = json.loads((Path(__file__).with_name("data") / "robot_advance_reference.json").read_text())
+    params = [RobotParams(), RobotParams(m0=2.0, m1=0.7, c_q=1.5, c_qd=-3.0, g0=0.4, g1=2.5, l=0.3)]
+    profiles = [ProfileSpec(profile="constant", offset=0.5),
+                ProfileSpec(profile="piecewise_sine", amplitude=3.0, omega=2 * math.pi, t1=0.3, t2=0.9),
+                ProfileSpec(profile="raised_cosine", offset=1.0, amplitude=2.0, omega=math.pi)]
+    names = ("t0", "q", "qd", "tau", "f_ext", "interval", "max_step")
+    assert len(saved["cases"]) == 240
+    for case in saved["cases"]:
+        args = {k: float.fromhex(case[k]) for k in names}
+        q, qd = advance(params[case["params"]], make_profile(profiles[case["profile"]]).value, **args)
+        assert (q.hex(), qd.hex()) == (case["q_out"], case["qd_out"]), case

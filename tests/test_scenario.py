@@ -45,7 +45,7 @@ def case_data(case: int = 1) -> dict:
 # -- start values: same_as ----------------------------------------------------------------------
 def _same_as_entries(controller: str = "ndob") -> dict[str, str]:
     """controller start variable -> "instance.variable", as the part declares it (controllers/parts.py)."""
-    part = LAWS[controller].central
+    part = LAWS[controller].parts["central"]
     return {k: v for group in part.parameters for k, v in group.links().items()}
 
 

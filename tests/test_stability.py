@@ -94,13 +94,10 @@ RUNS = {   # name: (case, controller, controller step, one-way delay both ways, 
 
 
 @pytest.fixture(scope="module")
-def runs():
-    cache = {}
-
+def runs(once):
+    """Each run of RUNS once per test session, whichever worker needs it first."""
     def get(name):
-        if name not in cache:
-            cache[name] = simulate(*RUNS[name])
-        return cache[name]
+        return once(f"test_stability {name} {RUNS[name]!r}", lambda: simulate(*RUNS[name]))
     return get
 
 
