@@ -8,12 +8,14 @@ adds the studies (`paper`, `sweep`, `boundaries`, `study`).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 from controllers.registry import LAWS, PAPER
 from orchestrator import cli as base
 from studies.system import DEFAULT_FMU_DIR, SCENARIO_DIR, configure
+from studies.transparency import JND
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 # what `teleop run` prints (then summary.json has everything)
@@ -163,9 +165,20 @@ def cmd_study(args) -> int:
     return base.EXIT_OK
 
 
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a fraction between 0 and 1 (e.g. 0.15)")
+    return value
+
+
 def cmd_frontier(args) -> int:
     from studies.frontier import run_frontier
-    run_frontier(Path(args.out), args.workers, args.scheduler, not args.no_progress, None if args.no_docs else DOCS)
+    run_frontier(Path(args.out), args.workers, args.scheduler, not args.no_progress, None if args.no_docs else DOCS,
+                 jnd=args.jnd)
     print(f"DELAY.md, points.csv/json and figures in {args.out}"
           + ("" if args.no_docs else f"; {DOCS / 'DELAY.md'} updated"), file=sys.stderr)
     return base.EXIT_OK
@@ -217,6 +230,9 @@ def parser():
     fr = sub.add_parser("frontier", help="the seven laws up to 1 s of delay, with jitter and loss: docs/DELAY.md")
     fr.add_argument("--no-docs", action="store_true", help="do not rewrite docs/DELAY.md")
     fr.add_argument("--no-progress", action="store_true")
+    fr.add_argument("--jnd", type=_fraction, default=JND, metavar="FRACTION",
+                    help=f"just-noticeable difference of |Z_t / Z_ideal - 1| for T* (default {JND:g}: 15 %%, "
+                         "the Weber fraction for stiffness)")
     _execution_args(fr, "out/frontier")
     fr.set_defaults(execute=cmd_frontier)
     paper = sub.add_parser("paper", help="reproduce the paper's Section V (Figs. 5, 6, claims) by co-simulation")

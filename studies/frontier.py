@@ -4,10 +4,12 @@ as docs/DELAY.md.
 For both cases, the paper's four laws and the three delay-robust ones (controllers/registry.py)
 over symmetric one-way delays DELAYS (constant), and at 100 ms with a random channel (10 ms
 jitter, 5 % Gilbert-Elliott loss): per point the stability verdict and its margin
-(studies/stability.py), the time-domain measures (RMS e_P, e_F, position drift, the channel's
-energy) and, from the same point under the multisine excitation, the frequency-domain ones
-(transparency error of the complex ratio Z_t / ((beta/alpha) Z_e), its magnitude-only
-counterpart, the displayed stiffness against the environment's). Every number is a
+(studies/stability.py), the time-domain measures (RMS e_P, e_F, their delay-aware forms e_P,T,
+e_F,T, e_P as a multiple of the delay's lag bound, position drift, the channel's energy) and,
+from the same point under the multisine excitation, the frequency-domain ones (the felt mass,
+damping and stiffness fitted to Z_t, and the perceptual error max |Z_t / Z_ideal - 1| against
+the JND). The headline is T* per law: the largest delay up to which every delay of the grid is
+stable and perceptually transparent. Every number is a
 co-simulation of the FMUs, run and cached by studies.sweep (resumable, parallel, on Dask with
 --scheduler); the time plots at 100 ms are co-simulations too.
 """
@@ -27,6 +29,7 @@ import numpy as np  # noqa: E402
 from controllers.registry import DELAY_ROBUST, PAPER  # noqa: E402
 from studies.figures import publish  # noqa: E402
 from studies.sweep import ENERGY_TOLERANCE, Point, read_points, run_sweep  # noqa: E402
+from studies.transparency import JND  # noqa: E402
 
 CASES = (1, 2)
 CONTROLLERS = PAPER + DELAY_ROBUST
@@ -39,7 +42,6 @@ RANDOM_CHANNEL = (("jitter", 0.01), ("loss_model", "gilbert-elliott"), ("ge_p_gb
 STYLE = {"ndob": ("tab:red", "o"), "occ": ("tab:blue", "s"), "dc": ("tab:green", "^"), "mssmc": ("tab:purple", "v"),
          "wave": ("tab:orange", "D"), "tdpa": ("tab:brown", "P"), "pd-damping": ("tab:gray", "X")}
 TIME_PLOT_DELAY = 0.1
-UNSTABLE_ROW = 20.0    # where the frontier figure marks the unstable points (above every error)
 
 
 def points(cases=CASES, controllers=CONTROLLERS, delays=DELAYS, random: bool = True) -> list[Point]:
@@ -61,7 +63,7 @@ def _f(x) -> float:
 
 
 def run_frontier(out: Path, workers=None, scheduler=None, progress=True, docs: Path | None = None,
-                 cases=CASES, controllers=CONTROLLERS, delays=DELAYS, random: bool = True) -> dict:
+                 cases=CASES, controllers=CONTROLLERS, delays=DELAYS, random: bool = True, jnd: float = JND) -> dict:
     out = Path(out)
     started = time.perf_counter()
     wanted = points(cases, controllers, delays, random)
@@ -69,48 +71,75 @@ def run_frontier(out: Path, workers=None, scheduler=None, progress=True, docs: P
     cached = sum(p.key in known for p in wanted)
     rows = {r["key"]: r for r in run_sweep(wanted, out, workers, scheduler, progress)}
     table = {(p.case, p.controller, p.delay_fwd, bool(p.channel), p.excite): rows[p.key] for p in wanted}
-    figures = [frontier_plot(table, cases, controllers, delays, out / "frontier.png")]
+    figures = [frontier_plot(table, cases, controllers, delays, out / "frontier.png", jnd)]
     for case in cases:
         figures.append(time_plots(case, [c for c in controllers if c in DELAY_ROBUST] or list(controllers)[:3],
                                   out / f"time_case{case}_{int(TIME_PLOT_DELAY * 1e3)}ms"))
     text = markdown(table, cases, controllers, delays, random, figures, time.perf_counter() - started, len(wanted),
-                    cached)
+                    cached, jnd)
     publish(text, "DELAY.md", figures, out, docs)
-    return {"table": table, "figures": figures}
+    return {"table": table, "figures": figures,
+            "t_star": {(c, k): perceptually_transparent_up_to(table, c, k, delays, jnd) for c in cases
+                       for k in controllers}}
 
 
 def stable(row) -> bool:
     return row.get("stable") == "True"
 
 
-def frontier_plot(table, cases, controllers, delays, path: Path) -> Path:
-    fig, axes = plt.subplots(1, len(cases), figsize=(6.5 * len(cases), 4.6), squeeze=False)
-    for ax, case in zip(axes[0], cases):
+def perceptually_transparent(row: dict, excited: dict, jnd: float) -> bool:
+    """Stable, and what the operator feels within the JND of the ideal over the whole band."""
+    return stable(row) and _f(excited.get("perceptual_error")) <= jnd
+
+
+def perceptually_transparent_up_to(table, case, ctrl, delays, jnd: float = JND) -> float | None:
+    """T*: the largest delay of the grid up to which every delay is perceptually transparent
+    (None: not even the first)."""
+    best = None
+    for d in delays:
+        if not perceptually_transparent(table[(case, ctrl, d, False, False)], table[(case, ctrl, d, False, True)],
+                                        jnd):
+            break
+        best = d
+    return best
+
+
+def frontier_plot(table, cases, controllers, delays, path: Path, jnd: float = JND) -> Path:
+    """Felt stiffness (over the ideal) and felt mass against the round-trip delay, per law: the
+    JND band around the ideal stiffness, unstable points marked at the axis."""
+    fig, axes = plt.subplots(2, len(cases), figsize=(6.5 * len(cases), 8.0), squeeze=False)
+    for col, case in enumerate(cases):
+        k_ax, m_ax = axes[0, col], axes[1, col]
+        k_ax.axhspan(1 - jnd, 1 + jnd, color="tab:green", alpha=0.12, label=f"JND +-{jnd:.0%}")
         for ctrl in controllers:
             color, marker = STYLE.get(ctrl, ("black", "."))
-            xs, ys, xu = [], [], []
+            xs, ks, ms, xu = [], [], [], []
             for d in delays:
-                row = table[(case, ctrl, d, False, True)]
+                row, ex = table[(case, ctrl, d, False, False)], table[(case, ctrl, d, False, True)]
                 rt = max(2 * d, 1e-3)              # round trip; 0 drawn at 1 ms on the log axis
-                if stable(row) and math.isfinite(_f(row["transparency_error"])):
+                if stable(row) and math.isfinite(_f(ex.get("felt_K_ratio"))):
                     xs.append(rt)
-                    ys.append(_f(row["transparency_error"]))
+                    ks.append(_f(ex["felt_K_ratio"]))
+                    ms.append(max(abs(_f(ex["felt_m"])), 1e-3))
                 else:
                     xu.append(rt)
-            ax.plot(xs, ys, marker=marker, color=color, label=ctrl, linewidth=1.2)
+            k_ax.plot(xs, ks, marker=marker, color=color, label=ctrl, linewidth=1.2)
+            m_ax.plot(xs, ms, marker=marker, color=color, label=ctrl, linewidth=1.2)
             if xu:
-                ax.scatter(xu, [UNSTABLE_ROW] * len(xu), marker="x", color=color, s=24)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("round-trip delay 2T [s] (0 drawn at 1 ms)")
-        ax.set_ylabel("transparency error mean |ln(Z_t / ((beta/alpha) Z_e))|")
-        ax.set_ylim(1e-3, 2 * UNSTABLE_ROW)
-        ax.axhline(UNSTABLE_ROW / 1.5, color="lightgray", linewidth=0.6)
-        ax.text(1.1e-3, UNSTABLE_ROW * 1.15, "x: unstable (or undecided)", fontsize=7, color="gray")
-        ax.set_title(f"Case {case}")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, ncol=2, loc="center right")
-    fig.suptitle("Transparency error against round-trip delay (stable points only)")
+                k_ax.scatter(xu, [-0.45] * len(xu), marker="x", color=color, s=24, clip_on=False)
+        k_ax.set_xscale("log")
+        k_ax.set_ylim(-0.5, 2.0)
+        k_ax.set_ylabel("felt stiffness K / ideal (beta/alpha) k_e")
+        k_ax.text(1.1e-3, -0.38, "x: unstable (or undecided)", fontsize=7, color="gray")
+        m_ax.set_xscale("log")
+        m_ax.set_yscale("log")
+        m_ax.set_ylabel("|felt mass| [kg] (ideal 0; floor 1 g)")
+        for ax in (k_ax, m_ax):
+            ax.set_xlabel("round-trip delay 2T [s] (0 drawn at 1 ms)")
+            ax.grid(True, which="both", alpha=0.3)
+        k_ax.set_title(f"Case {case}")
+        k_ax.legend(fontsize=7, ncol=2, loc="upper right")
+    fig.suptitle("What the operator feels against round-trip delay (stable points only)")
     fig.tight_layout()
     fig.savefig(path, dpi=95)
     plt.close(fig)
@@ -165,7 +194,11 @@ def _verdict(row) -> str:
     return verdict + (f" ({factor:.3g})" if math.isfinite(factor) else "")
 
 
-def markdown(table, cases, controllers, delays, random, figures, wall, n_points, cached=0) -> str:
+def _ms(delay) -> str:
+    return "none" if delay is None else f"{delay * 1e3:g} ms"
+
+
+def markdown(table, cases, controllers, delays, random, figures, wall, n_points, cached=0, jnd: float = JND) -> str:
     lines = [
         "# Delay: the transparency-stability frontier up to 1 s",
         "",
@@ -174,44 +207,69 @@ def markdown(table, cases, controllers, delays, random, figures, wall, n_points,
         "their sites, a central law at the master's), judged by the stability verdict of docs/STUDY.md (the "
         "decay of the part of the errors that does not repeat with the forcing; a run over a random channel "
         "must keep that part bounded and its constant-delay twin must be stable). The laws' equations are in "
-        "docs/MODEL.md, sections 3 and 4.",
+        "docs/MODEL.md, sections 3 and 4; the measures' definitions in its section on transparency.",
+        "",
+        f"## Perceptually transparent up to T*",
+        "",
+        f"T*: the largest one-way delay of the grid up to which every delay is stable and felt within the "
+        f"just-noticeable difference (max over the excited band of |Z_t / Z_ideal - 1| <= {jnd:.0%}).",
+        "",
+        "| controller | " + " | ".join(f"Case {c} T*" for c in cases) + " |",
+        "|---|" + "---|" * len(cases),
+    ]
+    for ctrl in controllers:
+        lines.append(f"| {ctrl} | " + " | ".join(_ms(perceptually_transparent_up_to(table, c, ctrl, delays, jnd))
+                                                 for c in cases) + " |")
+    lines += [
         "",
         "Measures: **verdict (factor)**: stable / unstable / undecided with the contraction factor per forcing "
         "period of the non-periodic error (below 1: decaying; the margin); **RMS e_P, e_F** over the first "
-        "8 s (Case I) or 12 s (Case II); **drift**: mean e_P over the last forcing period (what the position "
-        "error keeps once the motion repeats; in contact it includes the static deflection); **transparency**: "
-        "mean over the excited band of |ln(Z_t / ((beta/alpha) Z_e))| (complex: magnitude and phase; 0 ideal) "
-        "and, beside it, the magnitude-only mean |log10 |Z_t / ((beta/alpha) Z_e)||; **stiffness**: the "
-        "displayed stiffness -w Im Z_t at 2 rad/s over the ideal (beta/alpha) k_e; **energy**: the lowest energy "
-        "held by the channel (two-site laws: what both ends put into it; a negative value means the channel "
+        "8 s (Case I) or 12 s (Case II); **e_P / lag**: RMS e_P over the lag bound, the RMS of "
+        "x_m(t) - x_m(t - T) that a slave following the master exactly T late still shows (1: as good as the "
+        "delay allows); **e_P,T, e_F,T**: the delay-aware errors x_m(t - T) - alpha x_s(t) and "
+        "f_h(t) + beta f_e(t - T); **drift**: mean e_P over the last forcing period; **felt m, B, K**: the "
+        "least-squares fit of Z_t(jw) ~ m jw + B + K / (jw) over the excited band (2-60 rad/s), B and K with "
+        "their ratios to the ideal (beta/alpha) b_e, (beta/alpha) k_e (the ideal's mass is 0), fit residual in "
+        f"brackets when above 10 %; **perceptual**: max over the band of |Z_t / Z_ideal - 1| (below the JND "
+        f"{jnd:.0%}: the operator could not tell it from the ideal); **energy**: the lowest energy held by the "
+        "channel (two-site laws: what both ends put into it; a negative value means the channel "
         f"generated energy, flagged !, unless it lies above -{ENERGY_TOLERANCE:g} max(1 J, largest |energy|): "
-        "round-off). "
-        "Central laws have no channel port: n/a.",
+        "round-off). Central laws have no channel port: n/a. The frequency-domain columns are left empty where "
+        "the plain run is not stable.",
         "",
         f"![frontier]({figures[0].name})",
         "",
     ]
     for case in cases:
         lines += [f"## Case {case}", "",
-                  "| controller | one-way delay | verdict (factor) | RMS e_P [m] | RMS e_F [N] | drift [m] | "
-                  "transparency (complex / magnitude) | stiffness | energy min [J] |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| controller | one-way delay | verdict (factor) | RMS e_P [m] | e_P / lag | RMS e_P,T [m] | "
+                  "RMS e_F [N] | RMS e_F,T [N] | drift [m] | felt m [kg] | felt B [N s/m] (ratio) | "
+                  "felt K [N/m] (ratio) | perceptual | energy min [J] |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for ctrl in controllers:
             settings = [(d, False) for d in delays] + ([(RANDOM_DELAY, True)] if random else [])
             for d, rnd in settings:
                 row, ex = table[(case, ctrl, d, rnd, False)], table[(case, ctrl, d, rnd, True)]
                 label = f"{d * 1e3:g} ms" + (" + jitter, loss" if rnd else "")
-                trans = (f"{_cell(ex, 'transparency_error')} / {_cell(ex, 'transparency_error_magnitude')}"
-                         if stable(row) else "")
+                felt = _felt_cells(ex) if stable(row) else ["", "", "", ""]
                 energy = _cell(row, "energy_min")
                 if energy and row.get("energy_generated") == "True":
                     energy += " !"
                 lines.append(f"| {ctrl} | {label} | {_verdict(row)} | {_cell(row, 'rms_eP')} | "
-                             f"{_cell(row, 'rms_eF')} | {_cell(row, 'drift')} | {trans} | "
-                             f"{_cell(ex, 'stiffness_ratio') if stable(row) else ''} | {energy or 'n/a'} |")
+                             f"{_cell(row, 'eP_over_lag')} | {_cell(row, 'rms_eP_T')} | {_cell(row, 'rms_eF')} | "
+                             f"{_cell(row, 'rms_eF_T')} | {_cell(row, 'drift')} | " + " | ".join(felt) +
+                             f" | {energy or 'n/a'} |")
         lines += ["", f"![time plots case {case}]({figures[case].name if len(figures) > case else ''})", ""]
     lines += findings(table, cases, controllers, delays, random)
     return "\n".join(lines) + "\n"
+
+
+def _felt_cells(ex: dict) -> list[str]:
+    """felt m, B (ratio), K (ratio) [residual], perceptual error: an excited point's cells."""
+    residual = _f(ex.get("felt_residual"))
+    note = f" [fit {residual:.0%}]" if math.isfinite(residual) and residual > 0.1 else ""
+    return [_cell(ex, "felt_m"), f"{_cell(ex, 'felt_B')} ({_cell(ex, 'felt_B_ratio')})",
+            f"{_cell(ex, 'felt_K')} ({_cell(ex, 'felt_K_ratio')}){note}", _cell(ex, "perceptual_error")]
 
 
 def _point_seconds(table) -> float:

@@ -32,9 +32,14 @@ from studies.system import DEFAULT_FMU_DIR, case_constants
 COLUMNS = ("case", "controller", "step", "controller_step", "delay_fwd", "delay_bwd", "coupling", "channel",
            "stable", "verdict", "factor", "factor_sigma", "rate", "needed_s", "simulated_s", "diverged",
            "rms_eP", "rms_eF", "max_abs_eP", "max_abs_eF", "final_abs_eP", "final_abs_eF", "reason",
-           "factor_eP", "factor_eF", "transparency_error", "transparency_error_magnitude", "stiffness_ratio",
-           "drift", "energy_min", "energy_max", "energy_final", "energy_generated", "t_end", "excite",
+           "factor_eP", "factor_eF", "transparency_error", "transparency_error_magnitude",
+           "felt_m", "felt_B", "felt_K", "felt_sigma_m", "felt_sigma_B", "felt_sigma_K", "felt_residual",
+           "ideal_B", "ideal_K", "felt_B_ratio", "felt_K_ratio", "perceptual_error",
+           "rms_eP_T", "rms_eF_T", "lag_bound", "eP_over_lag", "drift", "energy_min", "energy_max", "energy_final", "energy_generated", "t_end", "excite",
            "status", "error", "wall_time_s", "key")
+# the row's measures; a cached point measured by an earlier version is run again
+# (2: felt impedance, perceptual error, delay-aware errors and the lag bound)
+MEASURES_VERSION = 2
 # the verdict's cap: a point still undecided at this simulated time is reported undecided
 CAP_S = 120.0
 
@@ -74,7 +79,7 @@ class Point:
         """Hash of every setting the row depends on (also the defaults it resolves to), of the
         version of the stability verdict that judges it and of the FMUs that simulate it."""
         settings = {**asdict(self), "stop_time": self.stop_time, "excitation": EXCITATION if self.excite else None,
-                    "verdict_version": VERDICT_VERSION}
+                    "verdict_version": VERDICT_VERSION, "measures_version": MEASURES_VERSION}
         return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -171,6 +176,9 @@ def _simulate(point: Point) -> dict:
     row.update(diverged=bool(s["diverged"]), status=result.status, error="", simulated_s=run.time)
     if not point.excite:
         row.update(_time_measures(data, constants, first))
+        ctrl = system.component("controller").start
+        row.update(delay_aware_errors(data, first, point.delay_fwd, point.delay_bwd, point.step, ctrl["alpha"],
+                                      ctrl["beta"]))
     if verdict is not None:
         row.update(stable=verdict.stable, verdict=verdict.verdict, reason=verdict.reason, factor=verdict.factor,
                    factor_sigma=verdict.factor_sigma, rate=verdict.rate, needed_s=verdict.needed_s,
@@ -182,7 +190,7 @@ def _simulate(point: Point) -> dict:
         ident = identify(data, system.component("operator").start, env["b"], env["k"], ctrl["alpha"], ctrl["beta"])
         row["transparency_error"] = ident["error"]
         row["transparency_error_magnitude"] = ident["error_magnitude"]
-        row["stiffness_ratio"] = ident["stiffness_ratio"]
+        row.update({k: ident[k] for k in COLUMNS if k.startswith(("felt_", "ideal_")) or k == "perceptual_error"})
         row["_spectra"] = ident
     return row
 
@@ -203,6 +211,39 @@ def _time_measures(data: dict, constants, window_end: float) -> dict:
         out.update(energy_min=float(np.min(e)), energy_max=float(np.max(e)), energy_final=float(e[-1]),
                    energy_generated=bool(np.min(e) < -ENERGY_TOLERANCE * max(1.0, float(np.max(np.abs(e))))))
     return out
+
+
+def delayed(x, shift: int):
+    """x(t - shift steps), holding the first value before the start."""
+    import numpy as np
+    x = np.asarray(x)
+    return x if shift == 0 else np.concatenate([np.full(min(shift, len(x)), x[0]), x[:len(x) - shift]])
+
+
+def delay_aware_errors(data: dict, window_end: float, delay_fwd: float, delay_bwd: float, step: float,
+                       alpha: float, beta: float) -> dict:
+    """RMS over (0, window_end] of the errors a delay leaves the slave and the operator at best
+    (docs/MODEL.md, section "Transparency"):
+
+        e_P,T(t) = x_m(t - T_fwd) - alpha x_s(t)        (the slave can follow x_m only T_fwd late)
+        e_F,T(t) = f_h(t) + beta f_e(t - T_bwd)         (the operator can feel f_e only T_bwd late)
+        lag bound = RMS of x_m(t) - x_m(t - T_fwd)      (e_P of a slave that follows x_m(t - T_fwd) exactly)
+
+    and e_P's RMS as a multiple of the lag bound (1: as good as the delay allows; nan at T = 0)."""
+    import numpy as np
+    t = np.asarray(data["time"])
+    window = (t > 0) & (t <= window_end + 1e-9)
+    fwd, bwd = round(delay_fwd / step), round(delay_bwd / step)
+    x_m, x_s = np.asarray(data["master.x"]), np.asarray(data["slave.x"])
+
+    def rms(e):
+        return float(np.sqrt(np.mean(np.square(e[window]))))
+
+    lag = rms(x_m - delayed(x_m, fwd))
+    e_p = rms(x_m - alpha * x_s)
+    return {"rms_eP_T": rms(delayed(x_m, fwd) - alpha * x_s),
+            "rms_eF_T": rms(np.asarray(data["operator.f"]) + beta * delayed(data["environment.f"], bwd)),
+            "lag_bound": lag, "eP_over_lag": e_p / lag if lag > 0 else float("nan")}
 
 
 def with_twin_verdict(row: dict, twin: dict) -> dict:

@@ -19,20 +19,57 @@ ratio of cross-spectra with r, averaged over half-overlapping segments of one pe
                           (0: ideal; 0.1: 10 % off, or 5.7 degrees, on average); delay shows
                           mostly as phase
   magnitude-only error    mean over the band of |log10 |Z_t / ((beta/alpha) Z_e)|| (the earlier score)
-  displayed stiffness     K_t = -w_1 Im Z_t(j w_1) at the lowest excited frequency (a spring K seen
-                          through Z = B + K / (j w)), as a ratio to the ideal (beta/alpha) k_e
+  felt impedance          the least-squares fit of Z_t(jw) ~ m jw + B + K / (jw) over the excited
+                          band (`felt_impedance`): felt mass m [kg], damping B [N s/m], stiffness
+                          K [N/m] with their standard errors and the fit's relative residual; the
+                          ideal's are m = 0, B = (beta/alpha) b_e, K = (beta/alpha) k_e (the scaled
+                          environment alone: the ideal includes no master or operator dynamics)
+  perceptual error        max over the excited band of |Z_t / Z_ideal - 1|, against a just-noticeable
+                          difference (JND, default 15 %)
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 
 from plant.profiles import ProfileSpec, make_profile, multisine_frequencies
 
 PERIODS = 3   # the estimate uses the last three periods of the excitation
+# Weber fraction for stiffness (docs/MODEL.md, section "Transparency"): below it a human cannot
+# tell two impedances apart
+JND = 0.15
+
+
+def felt_impedance(omega, z) -> dict:
+    """Fit Z(jw) ~ m jw + B + K / (jw) to the complex samples z at the angular frequencies omega.
+
+    Each frequency counts by its relative error (the equations are divided by |z|), so the fit
+    is not decided by the bins where |Z| is largest. Returns m, B, K, their standard errors
+    (sigma_m, ...: from the residual's variance and the normal equations) and `residual`, the
+    RMS of |Z_fit - z| / |z| over the band (0: the three parameters explain Z exactly)."""
+    w, z = np.asarray(omega, float), np.asarray(z, complex)
+    weight = 1.0 / np.abs(z)
+    # rows: Re Z = B; Im Z = m w - K / w
+    a = np.vstack([np.column_stack([np.zeros_like(w), np.ones_like(w), np.zeros_like(w)]) * weight[:, None],
+                   np.column_stack([w, np.zeros_like(w), -1.0 / w]) * weight[:, None]])
+    b = np.concatenate([z.real * weight, z.imag * weight])
+    theta, *_ = np.linalg.lstsq(a, b, rcond=None)
+    m, damping, k = (float(x) for x in theta)
+    fit = m * 1j * w + damping + k / (1j * w)
+    dof = max(1, len(b) - 3)
+    variance = float(np.sum((a @ theta - b) ** 2)) / dof
+    cov = variance * np.linalg.inv(a.T @ a)
+    sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return {"m": m, "B": damping, "K": k, "sigma_m": float(sigma[0]), "sigma_B": float(sigma[1]),
+            "sigma_K": float(sigma[2]), "residual": float(np.sqrt(np.mean(np.abs(fit - z) ** 2 / np.abs(z) ** 2)))}
+
+
+def perceptual_error(z_t, z_ideal) -> float:
+    """max over the band of |Z_t / Z_ideal - 1|: the largest relative difference in what is felt."""
+    return float(np.max(np.abs(np.asarray(z_t) / np.asarray(z_ideal) - 1.0)))
 
 
 def identify(data: dict, operator_start: dict, b_e: float, k_e: float, alpha: float, beta: float) -> dict:
+    from scipy import signal
     spec = ProfileSpec(**{f: operator_start[f"fr_{f}"] for f in ("profile", "offset", "amplitude", "omega",
                                                                  "omega_end", "count", "base_period")})
     t = np.asarray(data["time"])
@@ -63,8 +100,14 @@ def identify(data: dict, operator_start: dict, b_e: float, k_e: float, alpha: fl
         _, c = signal.coherence(r[keep], np.asarray(y)[keep], fs=fs, window="boxcar", nperseg=n, noverlap=n // 2)
         return c[bins]
 
-    return {"omega": w, "z_t": z_t, "z_ideal": beta / alpha * z_e, "ratio": ratio, "g_p": g_p, "g_f": g_f,
+    scale = beta / alpha
+    felt = felt_impedance(w, z_t)
+    return {"omega": w, "z_t": z_t, "z_ideal": scale * z_e, "ratio": ratio, "g_p": g_p, "g_f": g_f,
             "coherence_vm": coherence(series["vm"]), "coherence_fh": coherence(series["fh"]),
             "error": float(np.mean(np.abs(np.log(ratio)))),
-            "stiffness_ratio": float(-w[0] * np.imag(z_t[0]) / (beta / alpha * k_e)) if k_e > 0 else float("nan"),
-            "error_magnitude": float(np.mean(np.abs(np.log10(np.abs(ratio)))))}
+            "error_magnitude": float(np.mean(np.abs(np.log10(np.abs(ratio))))),
+            "perceptual_error": perceptual_error(z_t, scale * z_e),
+            **{f"felt_{k}": v for k, v in felt.items()},
+            "ideal_m": 0.0, "ideal_B": scale * b_e, "ideal_K": scale * k_e,
+            "felt_B_ratio": felt["B"] / (scale * b_e) if b_e else float("nan"),
+            "felt_K_ratio": felt["K"] / (scale * k_e) if k_e else float("nan")}

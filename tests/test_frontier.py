@@ -18,7 +18,13 @@ def test_a_small_frontier(tmp_path):
     assert "Case 1, **ndob**: stable up to 0 ms, not at 100 ms" in text
     assert "Case 1, **wave**: stable at every delay up to 100 ms" in text
     ex = table[(1, "wave", 0.1, False, True)]
-    assert f"{float(ex['transparency_error']):.3g} / {float(ex['transparency_error_magnitude']):.3g}" in text
+    assert f"| {float(ex['felt_m']):.3g} | {float(ex['felt_B']):.3g} ({float(ex['felt_B_ratio']):.3g}) |" in text
+    # the headline: ndob is felt as the ideal at 0 ms (Case I: within 5 % in stiffness), wave is not
+    ndob_0 = table[(1, "ndob", 0.0, False, True)]
+    assert abs(float(ndob_0["felt_K_ratio"]) - 1) < 0.05
+    assert float(ndob_0["perceptual_error"]) <= 0.15 < float(table[(1, "wave", 0.0, False, True)]["perceptual_error"])
+    assert report["t_star"] == {(1, "ndob"): 0.0, (1, "wave"): None}
+    assert "| ndob | 0 ms |" in text and "| wave | none |" in text
     for fig in report["figures"]:
         assert fig.stat().st_size > 10_000
 

@@ -13,6 +13,7 @@ import pytest
 from conftest import ROOT
 from studies.boundaries import bisect, find_all
 from studies import sweep
+from studies.transparency import JND
 from studies.sweep import COLUMNS, Point, grid, run_sweep
 
 REQUIRED = ("case", "controller", "step", "controller_step", "delay_fwd", "delay_bwd", "coupling", "stable",
@@ -114,6 +115,12 @@ def test_transparency_of_the_proposed_controller_without_delay_is_near_ideal(tmp
     # the scalar error scores magnitude and phase together: the band mean of |ln ratio|
     assert float(by_delay[0.0]["transparency_error"]) == pytest.approx(np.mean(np.abs(np.log(spectra["ratio"]))))
     assert np.max(np.abs(np.angle(spectra["ratio"], deg=True))) < 5
+    # what is felt: the ideal's stiffness and damping, no mass, below the JND everywhere in the band
+    ideal = by_delay[0.0]
+    assert abs(float(ideal["felt_K_ratio"]) - 1) < 0.05 and abs(float(ideal["felt_B_ratio"]) - 1) < 0.05
+    assert abs(float(ideal["felt_m"])) < 0.1
+    assert float(ideal["perceptual_error"]) == pytest.approx(np.max(np.abs(spectra["ratio"] - 1)))
+    assert float(ideal["perceptual_error"]) < JND
 
 
 def test_sweep_command_line(tmp_path):
