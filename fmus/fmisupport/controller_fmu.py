@@ -8,6 +8,8 @@ first advances its states over the elapsed step, then samples the inputs set now
 """
 from __future__ import annotations
 
+from math import isfinite
+
 from controllers.registry import law
 from fmisupport import Adapter
 
@@ -24,7 +26,8 @@ class PartAdapter(Adapter):
             self.add_port(port.name, port.unit, port.description, port.type, "output")
         self.input_names = tuple(p.name for p in self.part_cls.inputs)
         self.output_names = tuple(p.name for p in self.part_cls.outputs)
-        self.finite = tuple(p.name for p in self.part_cls.outputs if p.type == "Real" and p.wire)
+        # positions of the outputs that must stay finite (Real outputs on a wire)
+        self.finite = tuple(i for i, p in enumerate(self.part_cls.outputs) if p.type == "Real" and p.wire)
 
     def _inputs(self) -> tuple:
         return tuple(getattr(self.slave, name) for name in self.input_names)
@@ -45,8 +48,10 @@ class PartAdapter(Adapter):
 
     def do_step(self, current_time, step_size):
         state, outputs = self.part.step(self.state, self._inputs(), step_size)
-        values = dict(zip(self.output_names, outputs))
-        if not self.discard_if_not_finite(current_time + step_size, **{n: values[n] for n in self.finite}):
+        # the common case without a container per step; names only for the discard message
+        if not all(isfinite(outputs[i]) for i in self.finite):
+            values = {self.output_names[i]: outputs[i] for i in self.finite}
+            self.discard_if_not_finite(current_time + step_size, **values)
             return False
         self.state = state
         self._publish(outputs)
