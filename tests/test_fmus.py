@@ -55,7 +55,7 @@ def test_plant_fmu_matches_pure_model(run_fmu):
     # Case II slave with a nonlinear inertia and gravity on top, so every term is exercised
     start = {"m0": 10.0, "m1": 2.0, "c_q": -20.0, "c_qd": -40.0, "g0": 4.0, "g1": 1.5, "l": 0.5,
              "q0": 0.05, "qd0": -0.1, "d_profile": "piecewise_sine", "d_offset": 0.0, "d_amplitude": 5.0,
-             "d_omega": math.pi, "d_t1": 0.5, "d_t2": 1.5}
+             "d_omega": math.pi, "d_t1": 0.5, "d_t2": 1.5, "h_int": 1e-4}
     tau = 3.0 + 2.0 * np.sin(3.0 * TIMES)
     f_ext = 0.5 * np.cos(2.0 * TIMES)
     res = run_fmu("SlavePlant", STOP, STEP, start, {"tau": tau.tolist(), "f_ext": f_ext.tolist()})

@@ -14,7 +14,10 @@ class PlantAdapter(Adapter):
         self.add_parameters(RobotParams)
         self.add_parameter("q0", q0, "rad", "initial joint angle q(0)")
         self.add_parameter("qd0", 0.0, "rad/s", "initial joint velocity q'(0)")
-        self.add_parameter("h_int", 1e-4, "s", "largest internal RK4 step (independent of the communication step)")
+        # 1 ms, measured: against 0.1 ms it changes Case II's e_P at 1 ms steps by 6e-11 of its
+        # largest value (ndob, occ, wave; the ZOH of tau and f_ext is the error that counts) and
+        # saves 10-30 % of a co-simulation's CPU (docs/MODEL.md, section 1)
+        self.add_parameter("h_int", 1e-3, "s", "largest internal RK4 step (independent of the communication step)")
         self.add_parameters(ProfileSpec, "d_", CASE1_DISTURBANCE, "disturbance torque d(t): ", "N.m")
         self.add_input("tau", "N.m", "control torque")
         self.add_input("f_ext", "N", "interaction force at the end effector (f_h on the master, f_e on the slave)")
