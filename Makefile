@@ -38,7 +38,7 @@ run: fmus
 # in parallel, one worker per core (pytest-xdist); runs several tests need are computed once per
 # session (tests/conftest.py: once, paper_runs, built_fmu)
 test: fmus fmus3
-	$(BIN)/python -m pytest -q -n auto tests
+	$(BIN)/python -m pytest -q -n auto --durations=15 tests
 
 bench: fmus
 	$(BIN)/python -m benchmarks.run --out $(OUT)/bench

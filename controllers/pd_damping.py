@@ -27,7 +27,8 @@ K_m (x_m - alpha x_s~) x_m', the slave's (in channel units, the environment seen
 alpha beta) alpha beta K_s (x_s - x_m~ / alpha) x_s'; without delay their sum is the rate of the
 springs' stored energy K_m (x_m - alpha x_s)^2 / 2 (with K_s = alpha K_m / beta), never
 negative; with delay it is not bound to stay so (the dampings, not the channel, keep the loop
-stable): `port_energy` integrates each end, the study flags a channel that generates energy.
+stable): `port_energy` is each end's work, its held spring force times the displacement of its
+port over the step (controllers.twosite.WorkPort); the study flags a channel that generates energy.
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ from dataclasses import dataclass
 
 from controllers.common import Scaling
 from controllers.parts import MASTER_MODEL, SLAVE_MODEL, ParameterGroup, Port
-from controllers.twosite import SCALING, EnergyPort, site_torque
+from controllers.twosite import SCALING, WorkPort, site_torque
 from plant.params import Checked, param
 from plant.robot import RobotParams
 
@@ -67,7 +68,7 @@ def damping_margin(g: CouplingGains, bounds: DelayBounds) -> float:
     return float("inf") if need == 0 else 4.0 * g.B_m * g.B_s / need
 
 
-class Local(EnergyPort):
+class Local(WorkPort):
     inputs = (Port("q_m", "rad", "master joint angle", "master.q"),
               Port("qd_m", "rad/s", "master joint velocity", "master.qd"),
               Port("f_h", "N", "operator force, measured at the master", "operator.f"),
@@ -96,16 +97,19 @@ class Local(EnergyPort):
                 f"(T_fwd*^2 + T_bwd*^2) K_m K_s = {(b.delay_fwd_max ** 2 + b.delay_bwd_max ** 2) * g.K_m * g.K_s:.6g}"
                 "; stability under these variable delays is not guaranteed"]
 
+    def _position(self, y):
+        return self.master.l * y[0]
+
     def _outputs(self, energy, y, own):
         q_m, qd_m, f_h, x_s_rx = y
         p, g = self.master, self.gains
         x_m, xd_m = p.l * q_m, p.l * qd_m
         spring = -g.K_m * (x_m - self.scaling.alpha * x_s_rx)
         outputs = (site_torque(p, q_m, qd_m, f_h, spring - g.B_m * xd_m), x_m, self.margin > 1, energy)
-        return outputs, -spring * xd_m, own
+        return outputs, -spring, own
 
 
-class Remote(EnergyPort):
+class Remote(WorkPort):
     inputs = (Port("q_s", "rad", "slave joint angle", "slave.q"),
               Port("qd_s", "rad/s", "slave joint velocity", "slave.qd"),
               Port("f_e", "N", "environment force, measured at the slave", "environment.f"),
@@ -122,10 +126,13 @@ class Remote(EnergyPort):
     def from_parameters(cls, read):
         return cls(read(CouplingGains), read(RobotParams, "slave_"), read(Scaling))
 
+    def _position(self, y):
+        return self.slave.l * y[0]
+
     def _outputs(self, energy, y, own):
         q_s, qd_s, f_e, x_m_rx = y
         p, g, s = self.slave, self.gains, self.scaling
         x_s, xd_s = p.l * q_s, p.l * qd_s
         spring = -g.K_s * (x_s - x_m_rx / s.alpha)
         return (site_torque(p, q_s, qd_s, f_e, spring - g.B_s * xd_s), x_s, energy), \
-            -s.alpha * s.beta * spring * xd_s, own
+            -s.alpha * s.beta * spring, own

@@ -11,7 +11,8 @@ e_F = f_h + beta f_e = d_m / l_m (no disturbance observer: the disturbance shows
 slave's e_P = x_m - alpha x_s = alpha (d_s / l_s - f_e) / K_p (the PD's static deflection).
 Energy: the channel's master port takes x_m' and gives the force beta f_e~, so the master puts
 -beta f_e~ x_m' into it; its slave port gives the motion x_m'~ and takes beta f_e (channel
-units), so the slave end puts beta f_e x_m'~ into it. Without delay the two cancel (a lossless
+units), so the slave end puts beta f_e x_m'~ into it. Each end counts the work its held force
+does on its port's position (controllers.twosite.WorkPort). Without delay the two cancel (a lossless
 channel); with delay nothing keeps their sum (`port_energy` of both parts) from going negative.
 """
 from __future__ import annotations
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 
 from controllers.common import Scaling
 from controllers.parts import MASTER_MODEL, SLAVE_MODEL, ParameterGroup, Port
-from controllers.twosite import SCALING, EnergyPort, site_torque
+from controllers.twosite import SCALING, WorkPort, site_torque
 from plant.params import Checked, param
 from plant.robot import RobotParams
 
@@ -36,7 +37,7 @@ class TrackingGains(Checked):
     K_d: float = param(200.0, "N.s/m", "slave velocity gain (task space)", "nonnegative")
 
 
-class Local(EnergyPort):
+class Local(WorkPort):
     inputs = (Port("q_m", "rad", "master joint angle", "master.q"),
               Port("qd_m", "rad/s", "master joint velocity", "master.qd"),
               Port("f_h", "N", "operator force, measured at the master", "operator.f"),
@@ -54,15 +55,18 @@ class Local(EnergyPort):
     def from_parameters(cls, read):
         return cls(read(ReflectionGains), read(RobotParams, "master_"), read(Scaling))
 
+    def _position(self, y):
+        return self.master.l * y[0]
+
     def _outputs(self, energy, y, own):
         q_m, qd_m, f_h, f_e_rx = y
         p, l = self.master, self.master.l
         reflected = self.scaling.beta * f_e_rx
         tau_m = site_torque(p, q_m, qd_m, f_h, reflected - self.gains.b_m * l * qd_m)
-        return (tau_m, l * q_m, l * qd_m, energy), -reflected * l * qd_m, own
+        return (tau_m, l * q_m, l * qd_m, energy), -reflected, own
 
 
-class Remote(EnergyPort):
+class Remote(WorkPort):
     inputs = (Port("q_s", "rad", "slave joint angle", "slave.q"),
               Port("qd_s", "rad/s", "slave joint velocity", "slave.qd"),
               Port("f_e", "N", "environment force on the slave", "environment.f"),
@@ -80,8 +84,11 @@ class Remote(EnergyPort):
     def from_parameters(cls, read):
         return cls(read(TrackingGains), read(RobotParams, "slave_"), read(Scaling))
 
+    def _position(self, y):
+        return y[3]       # the master's position as received: the slave end's port moves with it
+
     def _outputs(self, energy, y, own):
         q_s, qd_s, f_e, x_m_rx, xd_m_rx = y
         p, g, alpha = self.slave, self.gains, self.scaling.alpha
         pd = g.K_p * (x_m_rx / alpha - p.l * q_s) + g.K_d * (xd_m_rx / alpha - p.l * qd_s)
-        return (site_torque(p, q_s, qd_s, f_e, pd), f_e, energy), self.scaling.beta * f_e * xd_m_rx, own
+        return (site_torque(p, q_s, qd_s, f_e, pd), f_e, energy), self.scaling.beta * f_e, own

@@ -29,6 +29,9 @@ class LawEntry:
     central: tuple[str, str] | None = None   # a central law: its Law and gains classes
     local: str | None = None   # a two-site law: its part classes
     remote: str | None = None
+    # what keeps a law from being linear about its operating point (switching, passivity
+    # controllers); "" for a smooth law, whose identified hybrid matrix then stands for it
+    nonlinearity: str = ""
 
     def __post_init__(self):
         if (self.central is None) == (self.local is None or self.remote is None):
@@ -37,6 +40,10 @@ class LawEntry:
     @property
     def two_site(self) -> bool:
         return self.central is None
+
+    @property
+    def linear(self) -> bool:
+        return not self.nonlinearity
 
     @property
     def roles(self) -> tuple[str, ...]:
@@ -69,13 +76,15 @@ LAWS = {entry.name: entry for entry in (
     LawEntry("dc", "ControllerDC", "diagonalization control with modal-space disturbance observers, eq. (18)-(21)",
              "controllers.dc", central=("DC", "DCGains")),
     LawEntry("mssmc", "ControllerMSSMC", "modal-space sliding mode control, eq. (24)-(25)",
-             "controllers.mssmc", central=("MSSMC", "MSSMCGains")),
+             "controllers.mssmc", central=("MSSMC", "MSSMCGains"),
+             nonlinearity="switching (sliding mode)"),
     LawEntry("pf-pd", "ControllerPFPD", "position-force PD: force reflection at the master, PD position tracking "
              "at the slave", "controllers.pfpd", local="Local", remote="Remote"),
     LawEntry("wave", "ControllerWave", "wave-variable (scattering) teleoperation with position-drift correction",
              "controllers.wave", local="Local", remote="Remote"),
     LawEntry("tdpa", "ControllerTDPA", "position-force teleoperation with the time-domain passivity approach on "
-             "the channel", "controllers.tdpa", local="Local", remote="Remote"),
+             "the channel", "controllers.tdpa", local="Local", remote="Remote",
+             nonlinearity="passivity controllers that switch on and off"),
     LawEntry("pd-damping", "ControllerPDDamping", "delayed position-position PD with damping injection",
              "controllers.pd_damping", local="Local", remote="Remote"),
 )}

@@ -29,7 +29,9 @@ class EnergyPort(Part):
     `_outputs(energy, y, own) -> (outputs, power, own)` gives the outputs with the energy so far,
     the power of this sample (held until the next one) and the part's own state (`initial_own`
     at the start). State: (energy so far, power held since, own). The parts of a law add up to
-    the energy stored in its channel."""
+    the energy stored in its channel. For a port whose samples are held powers (the wave
+    channel's (u^2 - v^2) / 2 per held wave sample) this sum is exact; a force-position port is
+    a WorkPort."""
 
     initial_own = None
     state_names = ("port_energy", "held_power")      # the leading entries of the state
@@ -45,3 +47,26 @@ class EnergyPort(Part):
         energy = state[0] + dt * state[1]
         outputs, p, own = self._outputs(energy, y, state[2])
         return (energy, p, own), outputs
+
+
+class WorkPort(EnergyPort):
+    """An energy port whose force F is held over each step on a position x: the energy is the
+    work actually done under the zero-order hold, E_{k+1} = E_k + F_k (x_{k+1} - x_k), not
+    dt F_k x'_k (docs/MODEL.md 4.0). `_position(y)` is the port's position from the inputs;
+    `_outputs(energy, y, own) -> (outputs, force, own)`. State: (energy so far, force held
+    since, position then, own)."""
+
+    state_names = ("port_energy", "held_force", "port_position")
+
+    def _position(self, y: tuple) -> float:
+        raise NotImplementedError
+
+    def start(self, y):
+        outputs, force, own = self._outputs(0.0, y, self.initial_own)
+        return (0.0, force, self._position(y), own), outputs
+
+    def step(self, state, y, dt):
+        position = self._position(y)
+        energy = state[0] + state[1] * (position - state[2])
+        outputs, force, own = self._outputs(energy, y, state[3])
+        return (energy, force, position, own), outputs

@@ -38,6 +38,9 @@ class ChannelError(ValueError):
     """A channel parameter outside its range; the message names it and what is allowed."""
 
 
+SEED_RANGE = (-2 ** 31, 2 ** 31 - 1)
+
+
 def _param(default, unit: str, description: str):
     return field(default=default, metadata={"unit": unit, "description": description})
 
@@ -101,8 +104,16 @@ def problems(p: ChannelParams) -> list[str]:
         out.append(f"loss_model = {p.loss_model!r}: expected one of {', '.join(LOSS_MODELS)}")
     elif p.loss_model == "gilbert-elliott" and not out and p.ge_p_gb > 0 and p.ge_p_bg == 0 and p.ge_loss_bad >= 1:
         out.append("ge_p_bg = 0 with ge_loss_bad = 1: the channel would go silent for good; expected ge_p_bg > 0")
+    elif p.loss_model == "gilbert-elliott" and not out and p.ge_loss_good >= 1 and (p.ge_p_gb == 0 or
+                                                                                  p.ge_loss_bad >= 1):
+        out.append(f"ge_loss_good = {p.ge_loss_good!r}: the channel would lose every packet in the good state it "
+                   + ("never leaves" if p.ge_p_gb == 0 else "shares with a bad state that loses every packet too")
+                   + "; expected ge_loss_good < 1")
     if isinstance(p.seed, bool) or not isinstance(p.seed, int):
         out.append(f"seed = {p.seed!r}: expected a whole number")
+    elif not SEED_RANGE[0] <= p.seed <= SEED_RANGE[1]:
+        # the Channel FMU's seed is an FMI Integer (32 bits): a larger one would wrap there
+        out.append(f"seed = {p.seed!r}: expected a whole number in [{SEED_RANGE[0]}, {SEED_RANGE[1]}]")
     if not isinstance(p.reorder, bool):
         out.append(f"reorder = {p.reorder!r}: expected true or false")
     if not isinstance(p.stream, str):

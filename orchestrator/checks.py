@@ -347,6 +347,21 @@ def check_variables(system: System) -> None:
         raise InvalidSystem(problems)
 
 
+def input_warnings(system: System) -> list[str]:
+    """Inputs left unconnected that keep the start value their FMU declares: valid (as in fmpy,
+    libcosim and OMSimulator), but often a forgotten connection."""
+    connected = {(c.target, c.input) for c in system.connections}
+    out = []
+    for comp in system.components:
+        if not comp.fmu.is_file():
+            continue
+        for name, v in describe(comp.fmu).items():
+            if v.causality == "input" and (comp.name, name) not in connected and name not in comp.start \
+                    and v.start is not None:
+                out.append(f"input {comp.name}.{name} is not connected: it keeps its declared start value {v.start}")
+    return out
+
+
 def variable_problems(system: System) -> list[str]:
     """Checks against each FMU's model description: variables exist, causalities fit
     (outputs drive inputs), both ends of a connection have the same type (an FMI 3.0 Float64
@@ -399,8 +414,10 @@ def variable_problems(system: System) -> list[str]:
             elif isinstance(value, bool) != (v.kind == "Boolean") or not isinstance(value, TYPES.get(v.kind, object)):
                 problems.append(f"components.{comp.name}.start.{name} = {value!r}: expected a {v.type} value")
         for name, v in described.get(comp.name, {}).items():
-            if v.causality == "input" and (comp.name, name) not in connected and name not in comp.start:
-                problems.append(f"input {comp.name}.{name} is not connected (connect it or give it a start value)")
+            if v.causality == "input" and (comp.name, name) not in connected and name not in comp.start \
+                    and v.start is None:
+                problems.append(f"input {comp.name}.{name} is not connected and declares no start value (connect "
+                                "it or give it a start value)")
     numeric_only = {ref: f"signal {s}" for s, terms in system.signals.items() for ref in terms}
     numeric_only.update({ref: "divergence.limits" for ref in system.divergence_limits})
     for ref in recorded_variables(system):

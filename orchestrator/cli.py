@@ -1,14 +1,16 @@
-"""`python -m orchestrator`: run any FMI 2.0 co-simulation system from the command line.
+"""`python -m orchestrator`: run any FMI 2.0 or 3.0 co-simulation system from the command line.
 
 A thin map onto library functions: each subcommand's flags are the keyword arguments of one
 function (configure, run_system, simulate_one, export_ssp, describe, diagnose). The `teleop`
 command (studies/cli.py) is this parser with the teleoperation flags added.
 
-Exit codes: 0 done, 1 simulation failed or diverged, 2 usage, 3 invalid system.
+Exit codes: 0 done, 1 simulation failed or diverged, 2 usage, 3 invalid system (also a component
+that refuses its start values when it initialises).
 """
 from __future__ import annotations
 
 import argparse
+import zipfile
 import sys
 from pathlib import Path
 
@@ -95,7 +97,10 @@ def cmd_run(args) -> int:
 
 
 def cmd_validate(args) -> int:
+    from orchestrator.checks import input_warnings
     system = args.configure(args)   # raises InvalidSystem with every problem
+    for line in input_warnings(system):
+        print(f"{args.prog}: warning: {line}", file=sys.stderr)
     print(f"{system.source}: valid ({len(system.components)} components, {len(system.connections)} connections, "
           f"{system.coupling}, order {' -> '.join(system.order)})")
     return EXIT_OK
@@ -150,6 +155,8 @@ def fmu_path(args, name: str) -> Path:
     if not path.is_file():
         where = f" (as a path or in {folder})" if folder else ""
         raise InvalidSystem([f"FMU {name!r} not found{where}"])
+    if not zipfile.is_zipfile(path):
+        raise InvalidSystem([f"{path} is not an FMU: expected a zip archive with a modelDescription.xml"])
     return path
 
 
@@ -183,7 +190,7 @@ def parser(prog: str = "python -m orchestrator", configure=configure_system, sys
            default_fmu_dir: Path | None = None) -> argparse.ArgumentParser:
     """The parser; `configure(args) -> System` and `system_args(parser)` let the teleop CLI
     put its own flags and system assembly on the same commands."""
-    p = argparse.ArgumentParser(prog=prog, description="Run FMI 2.0 co-simulation systems (TOML or SSP)")
+    p = argparse.ArgumentParser(prog=prog, description="Run FMI 2.0 and 3.0 co-simulation systems (TOML or SSP)")
     p.set_defaults(prog=prog, configure=configure, default_fmu_dir=default_fmu_dir)
     sub = p.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run a system")

@@ -1,4 +1,5 @@
-"""plot.png: one panel per [[plot]] entry of the scenario, from results.csv."""
+"""plot.png: one panel per [[plot]] entry of the scenario (else per signal, else one of every
+recorded number), from results.csv."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,6 +8,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only, no display needed
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 from orchestrator.results import read_results  # noqa: E402
 
@@ -18,6 +20,9 @@ def plot_results(csv_path: Path, system, png_path: Path, summary: dict) -> None:
     t = data["time"]
     stride = max(1, len(t) // MAX_POINTS)
     panels = system.plots or [{"title": name, "signals": [name]} for name in system.signals]
+    if not panels:      # no plot and no signal declared: one panel of every numeric recorded variable
+        numeric = [n for n in data if n != "time" and np.issubdtype(np.asarray(data[n]).dtype, np.number)]
+        panels = [{"title": "recorded", "signals": numeric}]
     fig, axes = plt.subplots(len(panels), 1, figsize=(9, 2.2 * len(panels) + 0.8), sharex=True, squeeze=False)
     for ax, panel in zip(axes[:, 0], panels):
         for name in panel.get("signals", []):

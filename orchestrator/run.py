@@ -26,7 +26,7 @@ from orchestrator.links import build_links
 from orchestrator.master import MasterAlgorithm
 from orchestrator.results import Recorder
 from orchestrator.scenario import write_system
-from orchestrator.system import System, tidy, whole_multiple
+from orchestrator.system import InvalidSystem, System, tidy, whole_multiple
 
 # summary.json's stable keys (then come the details); rms_<signal> and friends follow for
 # every metrics signal of the system
@@ -108,6 +108,7 @@ class Simulation:
                                  kinds=_kinds(system), strings=self.strings, keep=keep)
         self.started = wallclock.perf_counter()
         self.status, self.extra, self.error = "completed", {}, None
+        self.refused: FmuCallError | None = None    # a component that failed before the first step
         self.progress = progress
         self.t_end = system.start_time
         try:
@@ -115,6 +116,7 @@ class Simulation:
             self.recorder(0, system.start_time, row)
         except FmuCallError as err:
             self._fail(err)
+            self.refused = err
 
     @property
     def running(self) -> bool:
@@ -178,6 +180,19 @@ class Simulation:
             raise self.error
         return RunResult(summary, self.out_dir, self.status)
 
+    def abandon(self) -> InvalidSystem:
+        """A run whose component refused to start (instantiation or initialisation failed: in
+        practice a start value out of the model's range): close the FMUs, remove the results
+        file that holds no row, and return the InvalidSystem that says which and why."""
+        err = self.refused
+        self.recorder.close()
+        self.master.close()
+        if self.out_dir is not None:
+            (self.out_dir / "results.csv").unlink(missing_ok=True)
+        reasons = [line.split("] ", 1)[-1].removeprefix(f"{err.instance}: ") for line in err.log
+                   if line.startswith("[error]")] or [str(err)]
+        return InvalidSystem([f"{err.instance} refused to start ({err.function}): {r}" for r in reasons])
+
     def summary(self, wall: float) -> dict:
         system, recorder = self.system, self.recorder
         metrics = recorder.metrics()
@@ -220,9 +235,13 @@ def run_system(system: System, out_dir: Path | None = None, progress: bool | Non
                plot: bool = True) -> RunResult:
     """Run `system` to its stop time; write results.csv, summary.json (and plot.png) to out_dir.
 
-    Raises InvalidSystem before anything runs; FmuCallError after writing the partial results.
+    Raises InvalidSystem before anything runs, also when a component refuses to start (its
+    initialisation fails: a parameter out of its range); FmuCallError after writing the partial
+    results of a run that failed later.
     """
     run = Simulation(system, out_dir, progress, plot)
+    if run.refused is not None:
+        raise run.abandon()
     run.advance(system.stop_time)
     return run.finish()
 

@@ -26,6 +26,9 @@ class InvalidSystem(Exception):
         self.problems = list(problems)
         super().__init__("invalid system:\n" + "\n".join(f"  - {p}" for p in self.problems))
 
+    def __reduce__(self):   # rebuilt from its problems when it crosses a process boundary
+        return type(self), (self.problems,)
+
 
 @dataclass(frozen=True)
 class Component:

@@ -26,8 +26,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controllers.registry import DELAY_ROBUST, PAPER  # noqa: E402
-from studies.figures import publish  # noqa: E402
+from controllers.registry import DELAY_ROBUST, LAWS, PAPER  # noqa: E402
+from studies.figures import LAW_MARKERS, publish  # noqa: E402
 from studies.sweep import ENERGY_TOLERANCE, Point, read_points, run_sweep  # noqa: E402
 from studies.transparency import JND  # noqa: E402
 
@@ -39,8 +39,6 @@ RANDOM_DELAY = 0.1
 # 1/0.19 = 5.3 packets on average, everything lost in the bad state), seeded
 RANDOM_CHANNEL = (("jitter", 0.01), ("loss_model", "gilbert-elliott"), ("ge_p_gb", 0.01), ("ge_p_bg", 0.19),
                   ("seed", 1))
-STYLE = {"ndob": ("tab:red", "o"), "occ": ("tab:blue", "s"), "dc": ("tab:green", "^"), "mssmc": ("tab:purple", "v"),
-         "wave": ("tab:orange", "D"), "tdpa": ("tab:brown", "P"), "pd-damping": ("tab:gray", "X")}
 TIME_PLOT_DELAY = 0.1
 
 
@@ -71,14 +69,16 @@ def run_frontier(out: Path, workers=None, scheduler=None, progress=True, docs: P
     cached = sum(p.key in known for p in wanted)
     rows = {r["key"]: r for r in run_sweep(wanted, out, workers, scheduler, progress)}
     table = {(p.case, p.controller, p.delay_fwd, bool(p.channel), p.excite): rows[p.key] for p in wanted}
+    absolute = absolute_stabilities(out, table, cases, controllers, delays, workers, progress)
     figures = [frontier_plot(table, cases, controllers, delays, out / "frontier.png", jnd)]
     for case in cases:
         figures.append(time_plots(case, [c for c in controllers if c in DELAY_ROBUST] or list(controllers)[:3],
                                   out / f"time_case{case}_{int(TIME_PLOT_DELAY * 1e3)}ms"))
-    text = markdown(table, cases, controllers, delays, random, figures, time.perf_counter() - started, len(wanted),
-                    cached, jnd)
+    text = markdown(table, cases, controllers, delays, random, figures, len(wanted), jnd, absolute)
     publish(text, "DELAY.md", figures, out, docs)
-    return {"table": table, "figures": figures,
+    # the machine's timings go to the caller (the command line prints them), not into the docs
+    return {"table": table, "figures": figures, "points": len(wanted), "cached": cached, "absolute": absolute,
+            "worker_seconds": _point_seconds(table), "wall_seconds": time.perf_counter() - started,
             "t_star": {(c, k): perceptually_transparent_up_to(table, c, k, delays, jnd) for c in cases
                        for k in controllers}}
 
@@ -112,7 +112,7 @@ def frontier_plot(table, cases, controllers, delays, path: Path, jnd: float = JN
         k_ax, m_ax = axes[0, col], axes[1, col]
         k_ax.axhspan(1 - jnd, 1 + jnd, color="tab:green", alpha=0.12, label=f"JND +-{jnd:.0%}")
         for ctrl in controllers:
-            color, marker = STYLE.get(ctrl, ("black", "."))
+            color, marker = LAW_MARKERS.get(ctrl, ("black", "."))
             xs, ks, ms, xu = [], [], [], []
             for d in delays:
                 row, ex = table[(case, ctrl, d, False, False)], table[(case, ctrl, d, False, True)]
@@ -198,12 +198,44 @@ def _ms(delay) -> str:
     return "none" if delay is None else f"{delay * 1e3:g} ms"
 
 
-def markdown(table, cases, controllers, delays, random, figures, wall, n_points, cached=0, jnd: float = JND) -> str:
+def absolute_stabilities(out: Path, table: dict, cases, controllers, delays, workers=None,
+                         progress: bool = True) -> dict:
+    """(case, law, delay) -> Llewellyn's frequency conditions (studies.transparency.llewellyn) for
+    every stable constant-channel point of a law that is linear about its operating point: the
+    hybrid matrix from the point's operator-excited run (the port responses in its spectra) and
+    one environment-excited run (studies.hybrid.environment_column; cached beside the spectra as
+    <key>.environment.npz), or {"status": ...} when that run did not complete."""
+    from studies.hybrid import environment_column
+    from studies.runs import run_tasks
+    from studies.transparency import hybrid_of, llewellyn
+    folder = Path(out) / "spectra"
+    wanted = {(c, k, d): table[(c, k, d, False, True)]["key"] for c in cases for k in controllers if LAWS[k].linear
+              for d in delays if stable(table[(c, k, d, False, False)])
+              and (folder / f"{table[(c, k, d, False, True)]['key']}.npz").exists()}
+    missing = [p for p, key in wanted.items() if not (folder / f"{key}.environment.npz").exists()]
+    for point, column in zip(missing, run_tasks(environment_column, missing, workers, progress and bool(missing),
+                                                desc="environment-excited runs")):
+        np.savez(folder / f"{wanted[point]}.environment.npz", **{k: np.asarray(v) for k, v in column.items()
+                                                                  if k != "error"})
+    found = {}
+    for point, key in wanted.items():
+        with np.load(folder / f"{key}.environment.npz") as env, np.load(folder / f"{key}.npz") as op:
+            if "status" in env.files:
+                found[point] = {"status": str(env["status"])}
+                continue
+            operator = {name[len("port_"):]: op[name] for name in op.files if name.startswith("port_")}
+            found[point] = llewellyn(hybrid_of(operator, {name: env[name] for name in env.files}))
+    return found
+
+
+def markdown(table, cases, controllers, delays, random, figures, n_points, jnd: float = JND,
+             absolute: dict | None = None) -> str:
+    absolute = absolute or {}
     lines = [
         "# Delay: the transparency-stability frontier up to 1 s",
         "",
-        f"Generated by `teleop frontier` ({n_points} points, {_point_seconds(table):.0f} s of worker time on this "
-        f"machine's two cores; this rendering {wall:.0f} s, {cached} of the points from the cache); do not edit by hand. Every number is a co-simulation of the FMUs (Gauss-Seidel, 1 ms steps; a two-site law's parts at "
+        f"Generated by `teleop frontier --docs` ({n_points} points); do not edit by hand. Every number is a "
+        "co-simulation of the FMUs (Gauss-Seidel, 1 ms steps; a two-site law's parts at "
         "their sites, a central law at the master's), judged by the stability verdict of docs/STUDY.md (the "
         "decay of the part of the errors that does not repeat with the forcing; a run over a random channel "
         "must keep that part bounded and its constant-delay twin must be stable). The laws' equations are in "
@@ -231,10 +263,16 @@ def markdown(table, cases, controllers, delays, random, figures, wall, n_points,
         "least-squares fit of Z_t(jw) ~ m jw + B + K / (jw) over the excited band (2-60 rad/s), B and K with "
         "their ratios to the ideal (beta/alpha) b_e, (beta/alpha) k_e (the ideal's mass is 0), fit residual in "
         f"brackets when above 10 %; **perceptual**: max over the band of |Z_t / Z_ideal - 1| (below the JND "
-        f"{jnd:.0%}: the operator could not tell it from the ideal); **energy**: the lowest energy held by the "
-        "channel (two-site laws: what both ends put into it; a negative value means the channel "
-        f"generated energy, flagged !, unless it lies above -{ENERGY_TOLERANCE:g} max(1 J, largest |energy|): "
-        "round-off). Central laws have no channel port: n/a. The frequency-domain columns are left empty where "
+        f"{jnd:.0%}: the operator could not tell it from the ideal); **energy per period**: the change of the "
+        "energy held by the channel over the last forcing period (two-site laws: the work both ends' held "
+        "forces did on their ports; negative: the channel generates that much energy every period, flagged !, "
+        f"unless it lies above -{ENERGY_TOLERANCE:g} max(1 J, largest |energy|): round-off). Central laws have "
+        "no channel port: n/a. **absolute stability**: Llewellyn's frequency conditions (Re h11 >= 0, "
+        "Re h22 >= 0, eta >= 1 over the excited band) on the hybrid matrix identified from the point's "
+        "excited run and a second one excited at the environment (docs/MODEL.md, section on transparency; "
+        "the pole conditions are not checked); n/a for the laws that are not linear about their operating "
+        "point (" + "; ".join(f"{k}: {LAWS[k].nonlinearity}" for k in controllers if not LAWS[k].linear) +
+        "), which no hybrid matrix stands for. The frequency-domain columns are left empty where "
         "the plain run is not stable.",
         "",
         f"![frontier]({figures[0].name})",
@@ -244,24 +282,41 @@ def markdown(table, cases, controllers, delays, random, figures, wall, n_points,
         lines += [f"## Case {case}", "",
                   "| controller | one-way delay | verdict (factor) | RMS e_P [m] | e_P / lag | RMS e_P,T [m] | "
                   "RMS e_F [N] | RMS e_F,T [N] | drift [m] | felt m [kg] | felt B [N s/m] (ratio) | "
-                  "felt K [N/m] (ratio) | perceptual | energy min [J] |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "felt K [N/m] (ratio) | perceptual | absolute stability | energy per period [J] |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for ctrl in controllers:
             settings = [(d, False) for d in delays] + ([(RANDOM_DELAY, True)] if random else [])
             for d, rnd in settings:
                 row, ex = table[(case, ctrl, d, rnd, False)], table[(case, ctrl, d, rnd, True)]
                 label = f"{d * 1e3:g} ms" + (" + jitter, loss" if rnd else "")
                 felt = _felt_cells(ex) if stable(row) else ["", "", "", ""]
-                energy = _cell(row, "energy_min")
+                energy = _cell(row, "energy_per_period")
                 if energy and row.get("energy_generated") == "True":
                     energy += " !"
                 lines.append(f"| {ctrl} | {label} | {_verdict(row)} | {_cell(row, 'rms_eP')} | "
                              f"{_cell(row, 'eP_over_lag')} | {_cell(row, 'rms_eP_T')} | {_cell(row, 'rms_eF')} | "
                              f"{_cell(row, 'rms_eF_T')} | {_cell(row, 'drift')} | " + " | ".join(felt) +
-                             f" | {energy or 'n/a'} |")
+                             f" | {_absolute_cell(ctrl, None if rnd else absolute.get((case, ctrl, d)))} "
+                             f"| {energy or 'n/a'} |")
         lines += ["", f"![time plots case {case}]({figures[case].name if len(figures) > case else ''})", ""]
     lines += findings(table, cases, controllers, delays, random)
     return "\n".join(lines) + "\n"
+
+
+def _absolute_cell(controller: str, verdict: dict | None) -> str:
+    if not LAWS[controller].linear:
+        return "n/a"
+    if verdict is None:
+        return ""
+    if "status" in verdict:
+        return f"environment-excited run {verdict['status']}"
+    if verdict["frequency_conditions"]:
+        return f"holds (min eta {verdict['eta_min']:.3g})"
+    failing = [f"{label} {verdict[key]:.3g}" for label, key, bound in (("min eta", "eta_min", 1.0),
+                                                                       ("min Re h11", "re_h11_min", 0.0),
+                                                                       ("min Re h22", "re_h22_min", 0.0))
+               if verdict[key] < bound]
+    return "fails: " + ", ".join(failing)
 
 
 def _felt_cells(ex: dict) -> list[str]:
@@ -307,12 +362,12 @@ def findings(table, cases, controllers, delays, random) -> list[str]:
                         f"{table[(case, ctrl, RANDOM_DELAY, True, False)].get('verdict') or '?'}"
             generated = [d for d in delays if table[(case, ctrl, d, False, False)].get("energy_generated") == "True"]
             if generated:
-                lowest = min(_f(table[(case, ctrl, d, False, False)]["energy_min"]) for d in generated)
-                text += (f"; its channel held negative energy at {', '.join(f'{d * 1e3:g}' for d in generated)} ms "
-                         f"(down to {lowest:.3g} J)")
+                most = min(_f(table[(case, ctrl, d, False, False)]["energy_per_period"]) for d in generated)
+                text += (f"; its channel generated energy at {', '.join(f'{d * 1e3:g}' for d in generated)} ms "
+                         f"(up to {-most:.3g} J per forcing period)")
             out.append(f"- Case {case}, **{ctrl}**: {text}.")
         out.append("")
-    out += ["Energy is counted from 0 at the start. The delayed springs of pd-damping are not a passive "
-            "channel (section 4.4 of docs/MODEL.md); in Case I they also start stretched (x_s(0) = 0.01 m), and the "
-            "K_m e_P(0)^2 / 2 = 0.02 J they hold then shows as negative energy when released, even without delay.", ""]
+    out += ["The delayed springs of pd-damping are not a passive channel (section 4.4 of docs/MODEL.md). Energy "
+            "is counted from 0 at the start; in Case I the springs start stretched (x_s(0) = 0.01 m) and release "
+            "K_m e_P(0)^2 / 2 = 0.02 J once, which the per-period change no longer counts as generation.", ""]
     return out

@@ -55,23 +55,23 @@ def execute(job: Job, out: str) -> dict:
     return reply
 
 
-def run_all(jobs: list[Job], out: Path, workers: int | None = None, progress: bool = True) -> dict[str, dict]:
-    """Run every job; a failing job is recorded with its error and does not stop the others."""
+def run_tasks(fn, tasks: list[tuple], workers: int | None = None, progress: bool = True,
+              desc: str = "co-simulations") -> list[dict]:
+    """fn(*task) for every task, in worker processes: the results in the order of the tasks. A
+    failing task gives {"status": "failed", "error": ...} and does not stop the others."""
     from studies.sweep import Executor
-    results: dict[str, dict] = {}
+    results: list[dict | None] = [None] * len(tasks)
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(jobs), unit="run", desc="co-simulations")
+        bar = tqdm(total=len(tasks), unit="run", desc=desc)
     executor = Executor(workers)
     try:
-        futures = {executor.submit(execute, job, str(out)): job for job in jobs}
-        for future in executor.completed(futures):
-            job = futures[future]
+        for i, future in executor.imap(fn, tasks):
             try:
-                results[job.key] = future.result()
+                results[i] = future.result()
             except Exception as err:  # recorded, reported, never silent
-                results[job.key] = {"job": job, "status": "failed", "error": f"{type(err).__name__}: {err}"}
+                results[i] = {"status": "failed", "error": f"{type(err).__name__}: {err}"}
             if bar is not None:
                 bar.update(1)
     finally:
@@ -79,3 +79,9 @@ def run_all(jobs: list[Job], out: Path, workers: int | None = None, progress: bo
         if bar is not None:
             bar.close()
     return results
+
+
+def run_all(jobs: list[Job], out: Path, workers: int | None = None, progress: bool = True) -> dict[str, dict]:
+    """Run every job; a failing job is recorded with its error and does not stop the others."""
+    done = run_tasks(execute, [(job, str(out)) for job in jobs], workers, progress)
+    return {job.key: {"job": job, **reply} for job, reply in zip(jobs, done)}

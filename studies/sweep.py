@@ -35,11 +35,14 @@ COLUMNS = ("case", "controller", "step", "controller_step", "delay_fwd", "delay_
            "factor_eP", "factor_eF", "transparency_error", "transparency_error_magnitude",
            "felt_m", "felt_B", "felt_K", "felt_sigma_m", "felt_sigma_B", "felt_sigma_K", "felt_residual",
            "ideal_B", "ideal_K", "felt_B_ratio", "felt_K_ratio", "perceptual_error",
-           "rms_eP_T", "rms_eF_T", "lag_bound", "eP_over_lag", "drift", "energy_min", "energy_max", "energy_final", "energy_generated", "t_end", "excite",
+           "rms_eP_T", "rms_eF_T", "lag_bound", "eP_over_lag", "drift", "energy_min", "energy_max", "energy_final",
+           "energy_per_period", "energy_generated", "t_end", "excite",
            "status", "error", "wall_time_s", "key")
 # the row's measures; a cached point measured by an earlier version is run again
-# (2: felt impedance, perceptual error, delay-aware errors and the lag bound)
-MEASURES_VERSION = 2
+# (2: felt impedance, perceptual error, delay-aware errors and the lag bound; 3: energy per
+# forcing period; 4: Z_t with the steps' mean velocity, studies.transparency.held_ports; 5: the
+# hybrid matrix's operator column in the spectra)
+MEASURES_VERSION = 5
 # the verdict's cap: a point still undecided at this simulated time is reported undecided
 CAP_S = 120.0
 
@@ -108,20 +111,55 @@ def excitation_sets(case: int) -> tuple[str, ...]:
             f"operator.fr_count={e['count']}", f"operator.fr_base_period={e['base_period']}")
 
 
+def point_system(point: Point):
+    """The System a point runs (InvalidSystem if it cannot be one)."""
+    from studies.system import configure
+    first = point.stop_time
+    return configure(case=point.case, controller=point.controller, step=point.step,
+                     controller_step=point.controller_step, delay_fwd=point.delay_fwd, delay_bwd=point.delay_bwd,
+                     coupling=point.coupling, t_end=first, sets=point.sets + (excitation_sets(point.case) if point.excite
+                                                                              else ()),
+                     windows=(f"0:{first}",), horizon=first if point.excite else max(first, CAP_S),
+                     channel=tuple(f"{k}={_literal(v)}" for k, v in point.channel))
+
+
+def check_points(points: list[Point]) -> None:
+    """InvalidSystem naming every point of a grid that cannot run, before any of them does: a
+    value that can never run is refused, not cached as a failed point."""
+    from orchestrator.system import InvalidSystem
+    problems = []
+    for p in dict.fromkeys(points):
+        try:
+            point_system(p)
+        except InvalidSystem as err:
+            problems += [f"{_label(p)}: {problem}" for problem in err.problems]
+    if problems:
+        raise InvalidSystem(problems)
+
+
 # -- one point (runs in a worker) ----------------------------------------------------------------
 def evaluate(point: Point) -> dict:
     """Co-simulate one point and return its row (never raises: errors become the row's error)."""
     started = time.perf_counter()
+    try:
+        row = {**_settings_row(point), **_simulate(point)}
+    except Exception as err:  # one bad point must not stop a sweep: record what went wrong
+        row = failed_row(point, err)
+    row["wall_time_s"] = round(time.perf_counter() - started, 3)
+    return row
+
+
+def _settings_row(point: Point) -> dict:
     row = {k: getattr(point, k) for k in ("case", "controller", "step", "delay_fwd", "delay_bwd", "coupling",
                                           "excite")}
     row["channel"] = " ".join(f"{k}={_literal(v)}" for k, v in point.channel)
     row.update(controller_step=point.controller_step or point.step, key=point.key, t_end=point.stop_time)
-    try:
-        row.update(_simulate(point))
-    except Exception as err:  # one bad point must not stop a sweep: record what went wrong
-        row.update(status="failed", error=f"{type(err).__name__}: {err}".replace("\n", " "), stable=None)
-    row["wall_time_s"] = round(time.perf_counter() - started, 3)
     return row
+
+
+def failed_row(point: Point, err: BaseException) -> dict:
+    return {**_settings_row(point), "status": "failed", "stable": None,
+            "error": f"{type(err).__name__}: {err}".replace("\n", " ")}
 
 
 KEEP = ("time", "master.x", "master.xd", "slave.x", "operator.f", "environment.f", "e_P", "e_F")
@@ -134,18 +172,15 @@ def _simulate(point: Point) -> dict:
 
     from orchestrator.run import Simulation
     from studies.stability import judge
-    from studies.system import configure
 
     constants = case_constants(point.case)
-    sets = point.sets + (excitation_sets(point.case) if point.excite else ())
     first = point.stop_time
     cap = first if point.excite else max(first, CAP_S)
-    system = configure(case=point.case, controller=point.controller, step=point.step,
-                       controller_step=point.controller_step, delay_fwd=point.delay_fwd, delay_bwd=point.delay_bwd,
-                       coupling=point.coupling, t_end=first, sets=sets, windows=(f"0:{first}",), horizon=cap,
-                       channel=tuple(f"{k}={_literal(v)}" for k, v in point.channel))
+    system = point_system(point)
     keep = KEEP + (("channel_energy",) if "channel_energy" in system.signals else ())
     run = Simulation(system, None, progress=False, plot=False, keep=keep)
+    if run.refused is not None:         # a start value the model refuses: the point can never run
+        raise run.abandon()
     sampling = sorted({c.steps * point.step for c in system.components} - {point.step}) or None
     verdict = None
     random = any(c.channel is not None and not c.channel.is_constant for c in system.connections)
@@ -185,13 +220,15 @@ def _simulate(point: Point) -> dict:
                    factor_eP=verdict.signals["e_P"].factor if "e_P" in verdict.signals else None,
                    factor_eF=verdict.signals["e_F"].factor if "e_F" in verdict.signals else None)
     if point.excite and not row["diverged"]:
-        from studies.transparency import identify
+        from studies.transparency import excitation_spec, identify, port_responses
         env, ctrl = system.component("environment").start, system.component("controller").start
         ident = identify(data, system.component("operator").start, env["b"], env["k"], ctrl["alpha"], ctrl["beta"])
         row["transparency_error"] = ident["error"]
         row["transparency_error_magnitude"] = ident["error_magnitude"]
         row.update({k: ident[k] for k in COLUMNS if k.startswith(("felt_", "ideal_")) or k == "perceptual_error"})
-        row["_spectra"] = ident
+        # and the operator-excited column of the hybrid matrix, for its absolute stability (frontier)
+        ports = port_responses(data, excitation_spec(system.component("operator").start))
+        row["_spectra"] = {**ident, **{f"port_{k}": v for k, v in ports.items()}}
     return row
 
 
@@ -208,8 +245,14 @@ def _time_measures(data: dict, constants, window_end: float) -> dict:
     out = {"drift": float(np.mean(data["e_P"][last])) if last.any() else None}
     if "channel_energy" in data and len(data["channel_energy"]):
         e = data["channel_energy"]
+        # once the motion repeats, what the channel gains or loses over one forcing period: a
+        # channel that generates energy loses it every period (the minimum over the run would
+        # grow with the run's length, which the verdict chose)
+        per_period = float(e[-1] - e[last][0]) if last.any() else None
+        tolerance = ENERGY_TOLERANCE * max(1.0, float(np.max(np.abs(e))))
         out.update(energy_min=float(np.min(e)), energy_max=float(np.max(e)), energy_final=float(e[-1]),
-                   energy_generated=bool(np.min(e) < -ENERGY_TOLERANCE * max(1.0, float(np.max(np.abs(e))))))
+                   energy_per_period=per_period,
+                   energy_generated=bool(per_period is not None and per_period < -tolerance))
     return out
 
 
@@ -287,13 +330,28 @@ EXTEND_PERIODS = 4   # an undecided run goes on by this many forcing periods at 
 
 
 # -- executing points ----------------------------------------------------------------------------
+class OutputInUse(Exception):
+    """Another process holds the output folder's points.lock."""
+
+
 class PointStore:
-    """points.csv as a cache: rows by key; add() appends a row and flushes it to disk at once."""
+    """points.csv as a cache: rows by key; add() appends a row and flushes it to disk at once.
+    One store per folder at a time: it holds an exclusive lock on points.lock until close()
+    (or until its process ends), and a second one raises OutputInUse instead of computing the
+    same points again and appending duplicate rows."""
 
     def __init__(self, out: Path):
+        import fcntl
         import threading
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
+        self._lockfile = open(self.out / "points.lock", "a")
+        try:
+            fcntl.flock(self._lockfile, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._lockfile.close()
+            raise OutputInUse(f"{self.out} is in use by another sweep (it holds {self.out / 'points.lock'}): "
+                              "wait for it to finish, or give another --out") from None
         self.path = self.out / "points.csv"
         self.rows = {row["key"]: row for row in read_points(self.path)}
         self._lock = threading.Lock()
@@ -317,19 +375,26 @@ class PointStore:
         return self.rows[row["key"]]
 
     def close(self) -> list[dict]:
+        """points.json from points.csv, and the lock released; the rows of the file."""
         self._handle.close()
         rows = read_points(self.path)
-        jsonio.write(self.out / "points.json", [_typed(r) for r in rows])
+        if not self._lockfile.closed:
+            jsonio.write(self.out / "points.json", [_typed(r) for r in rows])
+            self._lockfile.close()
         return rows
 
 
 class Executor:
     """Where points run: a local process pool (default) or a Dask cluster (`scheduler`).
 
-    Local workers are reused, but each pool is retired after POOL_TASKS tasks: every FMU
-    instance leaves a little memory behind in its interpreter (fmus/fmisupport/bootstrap.py
-    keeps the script's globals alive), and CPython 3.11's `max_tasks_per_child` can hang the
-    pool when workers are replaced (seen here), so pools are rotated instead.
+    The local pool holds at most `workers` processes for the whole run: at most `workers` tasks
+    are in flight (submit waits for a free slot), and a pool is retired only when it is idle.
+    Every POOL_TASKS tasks per worker the pool is replaced: every FMU instance leaves a little
+    memory behind in its interpreter (fmus/fmisupport/bootstrap.py keeps the script's globals
+    alive), and CPython 3.11's `max_tasks_per_child` can hang the pool when workers are replaced
+    (seen here). A pool broken by a dead worker is replaced the same way; `imap` runs the tasks
+    that were in flight once more. The workers exit when the process that started them dies
+    (kill -9 included), instead of finishing runs nobody will read.
     """
 
     POOL_TASKS = 24
@@ -338,36 +403,70 @@ class Executor:
         import threading
         self.scheduler = scheduler
         self.workers = workers or os.cpu_count() or 1
-        self._lock = threading.Lock()
-        self._pool, self._count = None, 0
+        self._cond = threading.Condition()
+        self._pool, self._count, self._running, self._broken = None, 0, 0, False
         if scheduler:
             from distributed import Client
             self.client = Client(scheduler)
 
-    def _local_pool(self):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-        with self._lock:
-            if self._pool is None or self._count >= self.POOL_TASKS * self.workers:
-                if self._pool is not None:
-                    self._pool.shutdown(wait=False)  # finishes its tasks, then its workers exit
-                self._pool = ProcessPoolExecutor(max_workers=self.workers,
-                                                 mp_context=multiprocessing.get_context("spawn"))
-                self._count = 0
-            self._count += 1
-            return self._pool
-
     def submit(self, fn, *args):
         if self.scheduler:
             return self.client.submit(fn, *args, pure=False)
-        return self._local_pool().submit(fn, *args)
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        with self._cond:
+            self._cond.wait_for(lambda: self._running < self.workers)
+            if self._pool is None or self._broken or self._count >= self.POOL_TASKS * self.workers:
+                self._cond.wait_for(lambda: self._running == 0)      # retire an idle pool only
+                if self._pool is not None:
+                    self._pool.shutdown(wait=True)
+                self._pool = ProcessPoolExecutor(max_workers=self.workers,
+                                                 mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=exit_with_parent, initargs=(os.getpid(),))
+                self._count, self._broken = 0, False
+            self._running += 1
+            self._count += 1
+            try:
+                future = self._pool.submit(fn, *args)
+            except Exception:
+                self._running -= 1
+                raise
+        future.add_done_callback(self._finished)
+        return future
 
-    def completed(self, futures):
+    def _finished(self, future) -> None:
+        from concurrent.futures.process import BrokenProcessPool
+        with self._cond:
+            self._running -= 1
+            if not future.cancelled() and isinstance(future.exception(), BrokenProcessPool):
+                self._broken = True
+            self._cond.notify_all()
+
+    def imap(self, fn, tasks):
+        """(index, future) of every task of `tasks` (argument tuples) as it completes, with at most
+        `workers` in flight: the caller sees progress from the first result on. A task whose
+        worker died (BrokenProcessPool) runs once more in a new pool before its failure counts."""
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
         if self.scheduler:
             from distributed import as_completed
-            return as_completed(futures)
-        from concurrent.futures import as_completed
-        return as_completed(futures)
+            futures = {self.submit(fn, *task): i for i, task in enumerate(tasks)}
+            for future in as_completed(futures):
+                yield futures[future], future
+            return
+        queue, pending, retried = list(enumerate(tasks))[::-1], {}, set()
+        while queue or pending:
+            while queue and len(pending) < self.workers:
+                i, task = queue.pop()
+                pending[self.submit(fn, *task)] = (i, task)
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                i, task = pending.pop(future)
+                if isinstance(future.exception(), BrokenProcessPool) and i not in retried:
+                    retried.add(i)
+                    queue.append((i, task))
+                else:
+                    yield i, future
 
     def close(self) -> None:
         if self.scheduler:
@@ -376,9 +475,27 @@ class Executor:
             self._pool.shutdown(cancel_futures=True)
 
 
+def exit_with_parent(parent: int) -> None:
+    """Worker initializer: exit as soon as `parent` is no longer this process's parent."""
+    import threading
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL)
+        os._exit(1)
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
+
+
+PARENT_POLL = 0.5   # s between a worker's looks at its parent
+
+
 def run_sweep(points: list[Point], out: Path, workers: int | None = None, scheduler: str | None = None,
               progress: bool = True) -> list[dict]:
-    """Evaluate the points not yet in out/points.csv; returns every row of the file."""
+    """Evaluate the points not yet in out/points.csv; returns every row of the file. Raises
+    InvalidSystem before any run if a point cannot be configured (check_points), and after the
+    others if a model refused a point's start values when it initialised; such a point is not
+    cached."""
+    check_points(points)
     store = PointStore(out)
     wanted = list(dict.fromkeys(points))
     # an excited point takes the verdict of its twin without excitation: the twins go first
@@ -387,12 +504,19 @@ def run_sweep(points: list[Point], out: Path, workers: int | None = None, schedu
     phases = ([p for p in plain if p.key not in store.rows], [p for p in wanted if p.excite and p.key not in store.rows])
     bar = _bar(sum(map(len, phases)), progress)
     executor = Executor(workers, scheduler) if any(phases) else None
+    refused: list[str] = []
     try:
         for phase in phases:
             if executor is None or not phase:
                 continue
-            for future in executor.completed([executor.submit(evaluate, p) for p in phase]):
-                row = future.result()
+            for i, future in executor.imap(evaluate, [(p,) for p in phase]):
+                try:
+                    row = future.result()
+                except Exception as err:   # its worker died twice (evaluate itself never raises)
+                    row = failed_row(phase[i], err)
+                if row["status"] == "failed" and row["error"].startswith(REFUSED):
+                    refused.append(f"{_label(phase[i])}: {row['error'][len(REFUSED):].strip().lstrip('- ')}")
+                    continue                # never cached: it can never run
                 if row.get("excite") and row["key"] in twins:
                     row = with_twin_verdict(row, store.rows[twins[row["key"]].key])
                 store.add(row)
@@ -403,7 +527,19 @@ def run_sweep(points: list[Point], out: Path, workers: int | None = None, schedu
             executor.close()
         if bar is not None:
             bar.close()
-    return store.close()
+        rows = store.close()        # also when interrupted: points.json and the lock
+    if refused:
+        from orchestrator.system import InvalidSystem
+        raise InvalidSystem(refused)
+    return rows
+
+
+REFUSED = "InvalidSystem: invalid system:"
+
+
+def _label(p: Point) -> str:
+    return f"case {p.case} {p.controller} step {p.step!r} delay {p.delay_fwd!r}/{p.delay_bwd!r}" + \
+        (f" {' '.join(p.sets)}" if p.sets else "")
 
 
 def read_points(path: Path) -> list[dict]:

@@ -7,7 +7,8 @@ frequency exactly (rectangular window, no leakage). With r as the instrument
 (it is the only exogenous input correlated with the response), every transfer function is a
 ratio of cross-spectra with r, averaged over half-overlapping segments of one period:
 
-  transmitted impedance   Z_t(jw) = F_h / V_m = S_r,fh / S_r,vm
+  transmitted impedance   Z_t(jw) = F_h / V_m = S_r,fh / S_r,vm, with the force of a row held over
+                          the step and V_m its mean velocity over it (`held_ports`)
   (eq. (4): f_h = f_rh - b_h x_m' - k_h x_m is the force on the master; e_P, e_F -> 0 gives
    f_h = -beta f_e = (beta/alpha) Z_e v_m with Z_e(jw) = b_e + k_e/(jw), since f_e = -Z_e v_s)
   ideal                   Z_t = (beta / alpha) Z_e
@@ -68,42 +69,49 @@ def perceptual_error(z_t, z_ideal) -> float:
     return float(np.max(np.abs(np.asarray(z_t) / np.asarray(z_ideal) - 1.0)))
 
 
-def identify(data: dict, operator_start: dict, b_e: float, k_e: float, alpha: float, beta: float) -> dict:
+def excitation_spec(start: dict) -> ProfileSpec:
+    """The multisine of an operator's or environment's start values (fr_profile, fr_offset, ...)."""
+    return ProfileSpec(**{f: start[f"fr_{f}"] for f in ("profile", "offset", "amplitude", "omega", "omega_end",
+                                                        "count", "base_period")})
+
+
+def responses(data: dict, spec: ProfileSpec, series: dict) -> tuple[np.ndarray, dict, dict]:
+    """Frequency responses from the multisine `spec` (the run's only exogenous input correlated
+    with the response: the instrument) to each of `series`, S_r,y / S_r,r at the excited
+    frequencies over the run's last PERIODS base periods; and the coherence of r with each.
+    Returns (omega, responses, coherences)."""
     from scipy import signal
-    spec = ProfileSpec(**{f: operator_start[f"fr_{f}"] for f in ("profile", "offset", "amplitude", "omega",
-                                                                 "omega_end", "count", "base_period")})
     t = np.asarray(data["time"])
     r = np.array([make_profile(spec).value(x) for x in t])
     fs = 1.0 / float(np.median(np.diff(t)))
     keep = t > t[-1] - PERIODS * spec.base_period + 0.5 / fs
     n = int(round(spec.base_period * fs))
-    series = {"vm": data["master.xd"], "fh": data["operator.f"], "xm": data["master.x"], "xs": data["slave.x"],
-              "fe": -beta * np.asarray(data["environment.f"])}
-
-    def cross(y):
-        f, s = signal.csd(r[keep], np.asarray(y)[keep], fs=fs, window="boxcar", nperseg=n, noverlap=n // 2,
-                          detrend="constant")
-        return f, s
-
-    freq, s_rr = signal.welch(r[keep], fs=fs, window="boxcar", nperseg=n, noverlap=n // 2, detrend="constant")
+    welch = dict(fs=fs, window="boxcar", nperseg=n, noverlap=n // 2)
+    freq, s_rr = signal.welch(r[keep], detrend="constant", **welch)
     w_excited = np.array(multisine_frequencies(spec.omega, spec.omega_end, spec.count, spec.base_period))
     bins = np.rint(w_excited / (2 * np.pi) * n / fs).astype(int)
-    s = {k: cross(v)[1][bins] for k, v in series.items()}
-    w = 2 * np.pi * freq[bins]
+    out, coherent = {}, {}
+    for name, y in series.items():
+        y = np.asarray(y)[keep]
+        out[name] = signal.csd(r[keep], y, detrend="constant", **welch)[1][bins] / s_rr[bins]
+        coherent[name] = signal.coherence(r[keep], y, **welch)[1][bins]
+    return 2 * np.pi * freq[bins], out, coherent
+
+
+def identify(data: dict, operator_start: dict, b_e: float, k_e: float, alpha: float, beta: float) -> dict:
+    ports = held_ports(data)
+    series = {"vm": ports["V_h"], "fh": ports["F_h"], "xm": np.asarray(data["master.x"])[:-1],
+              "xs": np.asarray(data["slave.x"])[:-1], "fe": beta * ports["F_e"]}
+    w, s, coherence = responses(ports, excitation_spec(operator_start), series)
     z_t = s["fh"] / s["vm"]
     z_e = b_e + k_e / (1j * w)
     ratio = z_t / (beta / alpha * z_e)
     g_p = s["xs"] / s["xm"]
     g_f = s["fe"] / s["fh"]
-
-    def coherence(y):
-        _, c = signal.coherence(r[keep], np.asarray(y)[keep], fs=fs, window="boxcar", nperseg=n, noverlap=n // 2)
-        return c[bins]
-
     scale = beta / alpha
     felt = felt_impedance(w, z_t)
     return {"omega": w, "z_t": z_t, "z_ideal": scale * z_e, "ratio": ratio, "g_p": g_p, "g_f": g_f,
-            "coherence_vm": coherence(series["vm"]), "coherence_fh": coherence(series["fh"]),
+            "coherence_vm": coherence["vm"], "coherence_fh": coherence["fh"],
             "error": float(np.mean(np.abs(np.log(ratio)))),
             "error_magnitude": float(np.mean(np.abs(np.log10(np.abs(ratio))))),
             "perceptual_error": perceptual_error(z_t, scale * z_e),
@@ -111,3 +119,109 @@ def identify(data: dict, operator_start: dict, b_e: float, k_e: float, alpha: fl
             "ideal_m": 0.0, "ideal_B": scale * b_e, "ideal_K": scale * k_e,
             "felt_B_ratio": felt["B"] / (scale * b_e) if b_e else float("nan"),
             "felt_K_ratio": felt["K"] / (scale * k_e) if k_e else float("nan")}
+
+
+# -- the hybrid matrix (Hannaford 1989) -----------------------------------------------------------
+def held_ports(data: dict) -> dict:
+    """Hannaford's port variables as the co-simulation exchanges power, rows 0 .. N-2 of a run:
+    F_h = f_h and F_e = -f_e (the force the slave puts on the environment, so F_e = Z_e V_s) of
+    row k are held over [t_k, t_k+1] (the operator and the environment come after the robots in
+    the order: a robot steps with the force of the row it starts from), and the velocity conjugate
+    to a held force is the step's mean, V = (x_k+1 - x_k) / h, so that F V h is the work done in
+    the step (docs/MODEL.md 4.0): Re Z < 0 then says exactly that a port generates energy. The
+    sampled x'(t_k) instead would lead the held force by half a step, a phase error w h / 2
+    that reads as a damping K h / 2 too high against a stiffness K."""
+    t = data["time"]
+    return {"time": np.asarray(t, dtype=float)[:-1], "F_h": np.asarray(data["operator.f"], dtype=float)[:-1],
+            "V_h": step_mean_velocity(t, data["master.x"]), "V_s": step_mean_velocity(t, data["slave.x"]),
+            "F_e": -np.asarray(data["environment.f"], dtype=float)[:-1]}
+
+
+def step_mean_velocity(t, x) -> np.ndarray:
+    """(x_k+1 - x_k) / (t_k+1 - t_k), k = 0 .. N-2: the velocity conjugate to a force held over each step."""
+    return np.diff(np.asarray(x, dtype=float)) / np.diff(np.asarray(t, dtype=float))
+
+
+def port_responses(data: dict, spec: ProfileSpec) -> dict:
+    """One column of the hybrid matrix's data: the responses of F_h, V_h, V_s, F_e (held_ports)
+    to the run's multisine `spec`, with omega and the worst coherence."""
+    ports = held_ports(data)
+    w, resp, coherence = responses(ports, spec, {k: v for k, v in ports.items() if k != "time"})
+    return {"omega": w, **resp, "coherence": min(float(np.min(c)) for c in coherence.values())}
+
+
+def hybrid_matrix(operator_run: tuple[dict, ProfileSpec], environment_run: tuple[dict, ProfileSpec]) -> dict:
+    """[F_h; -V_s] = H [V_h; F_e] per excited frequency, from two runs of the same loop at the
+    same operating point: one excited at the operator (its multisine the instrument), one at the
+    environment (its multisine, same frequencies). Each run gives one column of responses
+    (`port_responses`). The two runs need neither Z_e = 0 nor V_h = 0: any two independent
+    excitations identify H (a free slave or a held master would linearise the robots about other
+    operating points). Returns omega, h11, h12, h21, h22 (complex arrays) and the worst coherence
+    of the two runs."""
+    return hybrid_of(*(port_responses(data, spec) for data, spec in (operator_run, environment_run)))
+
+
+def hybrid_of(operator: dict, environment: dict) -> dict:
+    """H from the port responses of an operator-excited and an environment-excited run."""
+    if not np.allclose(operator["omega"], environment["omega"]):
+        raise ValueError("the two runs excite different frequencies: expected the same multisine grid")
+    return {"omega": operator["omega"], **hybrid_from_columns(operator, environment),
+            "coherence": min(operator["coherence"], environment["coherence"])}
+
+
+def hybrid_from_columns(a: dict, b: dict) -> dict:
+    """H = Y X^-1 from two columns of port responses a, b (dicts of F_h, V_h, V_s, F_e per
+    frequency, each the response to one independent excitation):
+    Y = [[F_h,a, F_h,b], [-V_s,a, -V_s,b]], X = [[V_h,a, V_h,b], [F_e,a, F_e,b]]."""
+    det = a["V_h"] * b["F_e"] - b["V_h"] * a["F_e"]
+    # Y X^-1 with X^-1 = [[F_e,b, -V_h,b], [-F_e,a, V_h,a]] / det
+    return {"h11": (a["F_h"] * b["F_e"] - b["F_h"] * a["F_e"]) / det,
+            "h12": (b["F_h"] * a["V_h"] - a["F_h"] * b["V_h"]) / det,
+            "h21": (-a["V_s"] * b["F_e"] + b["V_s"] * a["F_e"]) / det,
+            "h22": (-b["V_s"] * a["V_h"] + a["V_s"] * b["V_h"]) / det}
+
+
+def hybrid_difference(h: dict, reference: dict, z0) -> float:
+    """The largest difference between two hybrid matrices over the band, relative to the largest
+    entry at each frequency, with the entries made dimensionless by an impedance scale z0
+    (per frequency; the ideal's |Z_ideal| is natural): h11 / z0, h12, h21, h22 z0. An entry that
+    is ideally 0 (h11, h22 of a transparent law) is then judged against the ones that carry the
+    signal, not against itself."""
+    z0 = np.asarray(z0, dtype=float)
+    def scaled(m):
+        return np.stack([m["h11"] / z0, m["h12"], m["h21"], m["h22"] * z0])
+    a, b = scaled(h), scaled(reference)
+    return float(np.max(np.max(np.abs(a - b), axis=0) / np.max(np.abs(b), axis=0)))
+
+
+def transmitted(h: dict, z_e) -> np.ndarray:
+    """Z_t = (h11 + (h11 h22 - h12 h21) Z_e) / (1 + h22 Z_e): what the operator feels with an
+    environment of impedance Z_e (np.inf: the infinitely stiff wall)."""
+    h11, h12, h21, h22 = h["h11"], h["h12"], h["h21"], h["h22"]
+    z_e = np.broadcast_to(np.asarray(z_e, complex), h11.shape)
+    wall = np.isinf(z_e)
+    if wall.all():
+        with np.errstate(divide="ignore", invalid="ignore"):   # h22 = 0: an infinitely stiff wall is rendered
+            return h11 - h12 * h21 / h22
+    finite = np.where(wall, 0, z_e)
+    out = (h11 + (h11 * h22 - h12 * h21) * finite) / (1 + h22 * finite)
+    return np.where(wall, h11 - h12 * h21 / np.where(wall, h22, 1), out)
+
+
+def z_width(h: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(Z_t at Z_e = 0, Z_t at Z_e -> infinity) = (h11, h11 - h12 h21 / h22): the range a law can
+    display (Colgate and Brown 1994; for teleoperators Hashtrudi-Zaad and Salcudean 2001)."""
+    return h["h11"], transmitted(h, np.inf)
+
+
+def llewellyn(h: dict) -> dict:
+    """Llewellyn's frequency conditions on the hybrid matrix: Re h11 >= 0, Re h22 >= 0 and
+    eta(w) = -cos(arg(h12 h21)) + 2 Re h11 Re h22 / |h12 h21| >= 1 at every frequency. From
+    identified data the pole conditions (h11, h22 without right-half-plane poles) cannot be
+    checked; they are reported as not checked."""
+    h11, h12, h21, h22 = h["h11"], h["h12"], h["h21"], h["h22"]
+    p = h12 * h21
+    eta = -np.cos(np.angle(p)) + 2 * h11.real * h22.real / np.abs(p)
+    frequency_ok = bool(np.all(h11.real >= 0) and np.all(h22.real >= 0) and np.all(eta >= 1))
+    return {"eta": eta, "eta_min": float(np.min(eta)), "re_h11_min": float(np.min(h11.real)),
+            "re_h22_min": float(np.min(h22.real)), "frequency_conditions": frequency_ok, "poles": "not checked"}

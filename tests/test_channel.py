@@ -93,6 +93,11 @@ def test_loss_drops_about_the_given_fraction_of_packets():
     ({"jitter": math.inf}, "jitter = inf: expected a finite number >= 0"),
     ({"loss": 1.0}, "loss = 1.0: expected a probability in [0, 1)"),
     ({"seed": 1.5}, "seed = 1.5: expected a whole number"),
+    ({"seed": 2 ** 31}, "seed = 2147483648: expected a whole number in [-2147483648, 2147483647]"),
+    ({"loss_model": "gilbert-elliott", "ge_loss_good": 1.0},
+     "ge_loss_good = 1.0: the channel would lose every packet in the good state it never leaves"),
+    ({"loss_model": "gilbert-elliott", "ge_p_gb": 0.1, "ge_loss_good": 1.0},
+     "ge_loss_good = 1.0: the channel would lose every packet in the good state it shares with a bad state"),
 ])
 def test_bad_channel_parameters_are_named(kwargs, message):
     with pytest.raises(ParameterError, match="^" + re.escape(message)):

@@ -67,12 +67,20 @@ def test_unstable_delay_is_reported_as_diverged_not_as_a_crash(tmp_path):
     (["--fmu-dir", "/nonexistent"], "does not exist (build the FMUs with `make fmus`)"),
     (["--set", "master.nosuch=1"], "master has no variable 'nosuch'"),
     (["--set", "master.x=1"], "an output cannot be given a start value"),
+    # a start value the model refuses at initialisation: no run starts, no empty results.csv
+    (["--set", "master.m0=-1"], "master refused to start (exitInitializationMode): invalid parameter: m0 = -1.0: "
+                                "expected a finite number > 0"),
+    (["--controller", "wave", "--set", "controller.b=0"], "controller refused to start (exitInitializationMode): "
+                                                          "invalid parameter: b = 0.0: expected a finite number > 0"),
+    (["--controller", "tdpa", "--set", "controller.reserve=-1"], "invalid parameter: reserve = -1.0"),
+    (["--set", "master.d_profile=bogus"], "invalid parameter: d_profile = 'bogus': expected one of constant, step"),
 ])
 def test_invalid_systems_exit_3_with_a_message(args, needle, tmp_path):
     proc = teleop("run", "--case", 1, *args, "--out", tmp_path / "x")
     assert proc.returncode == 3, proc.stderr
     assert needle in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "x" / "results.csv").exists()
 
 
 def test_every_problem_of_a_scenario_is_reported_at_once(tmp_path):
@@ -103,12 +111,48 @@ def test_usage_errors_exit_2(args):
     assert proc.returncode == 2 and "usage:" in proc.stderr
 
 
-def test_fmu_failure_names_instance_function_time_status_and_log(tmp_path):
-    proc = teleop("run", "--case", 1, "--set", "master.m0=-1", "--t-end", 0.1, "--out", tmp_path / "f")
+FAILING = '''
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class FailsLater(Fmi2Slave):
+    """a ramp whose doStep raises from t = 0.05 s on"""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.y = 0.0
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        if current_time >= 0.05 - 1e-12:
+            raise RuntimeError(f"no model beyond t = {current_time:g} s")
+        self.y = current_time + step_size
+        return True
+'''
+
+
+def test_fmu_failure_names_instance_function_time_status_and_log(tmp_path, built_fmu):
+    """A component that fails after the start: exit 1, the call named with its time, status and
+    the FMU's log, and the partial results kept."""
+    fmu = built_fmu("pythonfmu", FAILING.lstrip())
+    system = tmp_path / "failing.toml"
+    system.write_text(f'''[system]
+fmu_dir = "{fmu.parent}"
+step = 0.01
+stop_time = 0.2
+[components.ramp]
+fmu = "FailsLater.fmu"
+[record]
+variables = ["ramp.y"]
+''')
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", "run", system, "--out", tmp_path / "f", "--no-plot"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 1
-    for needle in ("master: exitInitializationMode failed at t = 0 s with status", "m0 = -1.0: expected a finite number > 0"):
+    for needle in ("ramp: fmi2DoStep failed at t = 0.05 s with status fatal", "no model beyond t = 0.05 s",
+                   "partial results in"):
         assert needle in proc.stderr, proc.stderr
     assert json.loads((tmp_path / "f" / "summary.json").read_text())["status"] == "failed"
+    assert len((tmp_path / "f" / "results.csv").read_text().splitlines()) == 1 + 6     # t = 0 ... 0.05
 
 
 def test_validate_list_info(tmp_path):
@@ -244,3 +288,62 @@ def test_the_metrics_follow_the_controllers_beta(tmp_path):
         np.testing.assert_allclose(col["e_F"], col["operator.f"] + beta * col["environment.f"], rtol=0, atol=1e-9)
         runs[beta] = col
     assert np.max(np.abs(runs[0.2]["controller.tau_s"] - runs[0.5]["controller.tau_s"])) > 1.0   # the law changed
+
+
+@pytest.mark.parametrize("args,code,needle", [
+    (["--delay", "-0.1"], 3, "case 1 ndob step 0.001 delay -0.1/-0.1: channel.forward = -0.1: expected a number >= 0"),
+    (["--delay", "nan"], 3, "channel.forward = nan: expected a finite number"),
+    (["--step", "0"], 3, "system.step = 0.0: expected a number > 0"),
+    (["--coupling", "bogus"], 3, "system.coupling = 'bogus': expected one of jacobi, gauss-seidel"),
+    (["--t-end", "-1"], 3, "system.stop_time = -1.0: expected a time after start_time = 0.0"),
+    (["--delay", "0,0.0015"], 3, "delay 0.0015 s on slave.q -> controller.q_s is not a whole number"),
+    (["--workers", "0"], 2, "argument --workers: '0': expected a number of worker processes >= 1"),
+    (["--workers", "-1"], 2, "argument --workers: '-1': expected a number of worker processes >= 1"),
+])
+def test_a_sweep_refuses_values_that_can_never_run_before_any_run(tmp_path, args, code, needle):
+    """One message per bad point, before any co-simulation, and nothing cached for a value that
+    can never run."""
+    out = tmp_path / "sweep"
+    proc = teleop("sweep", "--case", 1, "--controller", "ndob", *args, "--out", out, "--no-progress")
+    assert proc.returncode == code, proc.stderr
+    assert needle in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not (out / "points.csv").exists()
+
+
+def test_an_empty_grid_is_a_usage_error(tmp_path):
+    grid = tmp_path / "grid.toml"
+    grid.write_text("case = [1]\ncontroller = ['ndob']\ndelay = []\n")
+    proc = teleop("sweep", grid, "--out", tmp_path / "sweep", "--no-progress")
+    assert proc.returncode == 2 and "the grid has no point" in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--step", "0"], "argument --step: '0': expected a time > 0 in s"),
+    (["--step", "nan"], "argument --step: 'nan': expected a time > 0 in s"),
+    (["--step=-1e-3"], "argument --step: '-1e-3': expected a time > 0 in s"),
+    (["--top", "0"], "argument --top: '0': expected a time > 0 in s"),
+    (["--controller", "bogus"], "argument --controller: 'bogus': expected one of ndob, occ"),
+    (["--case", "3"], "argument --case: '3': expected 1, 2 or 1,2"),
+])
+def test_boundaries_refuses_bad_values_with_one_line(tmp_path, args, needle):
+    proc = teleop("boundaries", *args, "--out", tmp_path / "b")
+    assert proc.returncode == 2 and needle in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "b").exists()
+
+
+@pytest.mark.parametrize("command", [["info"], ["simulate", "--t-end", "1"]])
+def test_a_file_that_is_not_an_fmu_is_an_invalid_system(tmp_path, command):
+    junk = tmp_path / "junk.fmu"
+    junk.write_text("not a zip")
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", command[0], junk, *command[1:]],
+                          capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert proc.returncode == 3 and "is not an FMU: expected a zip archive" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_a_grid_larger_than_max_points_is_refused_with_its_size(tmp_path):
+    delays = ",".join(f"{i}e-3" for i in range(11))
+    proc = teleop("sweep", "--case", "1,2", "--controller", "ndob", "--delay", delays, "--max-points", 20,
+                  "--out", tmp_path / "big", "--no-progress")
+    assert proc.returncode == 2 and "the grid has 22 points, more than --max-points 20" in proc.stderr, proc.stderr
+    assert not (tmp_path / "big").exists()

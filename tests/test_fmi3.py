@@ -489,8 +489,8 @@ def test_repeated_runs_in_one_process_as_a_sweep_worker_does():
 
 
 def test_a_model_error_reads_as_for_the_fmi2_build(tmp_path):
-    """An invalid parameter: exitInitializationMode fails, the FMU's own message in the log, the
-    same text whichever FMI version (exit code 1, partial results kept).
+    """An invalid parameter: exitInitializationMode fails, the FMU's own message in the error, the
+    same text whichever FMI version (exit code 3, invalid system: nothing ran).
 
     The FMI 3.0 run is made with Python's debug allocator (PYTHONMALLOC=debug), which turns a use
     of freed memory into a crash: pythonfmu3 0.3.4 releases the model's Python objects when the
@@ -502,8 +502,8 @@ def test_a_model_error_reads_as_for_the_fmi2_build(tmp_path):
         env = dict(os.environ, PYTHONMALLOC="debug") if fmi == 3 else None
         proc = teleop("run", "--case", 1, "--t-end", 0.1, "--fmu-dir", folder, "--set", "master.h_int=-1",
                       "--out", tmp_path / f"bad{fmi}", "--no-plot", check=False, env=env)
-        assert proc.returncode == 1, (proc.returncode, proc.stderr)
+        assert proc.returncode == 3, (proc.returncode, proc.stderr)
         texts[fmi] = proc.stderr.replace(str(tmp_path / f"bad{fmi}"), "OUT")
-    assert "master: exitInitializationMode failed at t = 0 s with status fatal" in texts[3]
-    assert "[error] master: invalid parameter: h_int = -1.0: expected a positive internal step in s" in texts[3]
+    assert ("master refused to start (exitInitializationMode): invalid parameter: h_int = -1.0: expected a "
+            "positive internal step in s") in texts[3]
     assert texts[3] == texts[2]

@@ -274,11 +274,23 @@ def test_validate_reports_type_problems_with_the_nearest_names(foreign, tmp_path
     assert proc.returncode == 3, proc.stderr
     for needle in ("source.label -> sink.u: type mismatch: source.label is String, sink.u is Real",
                    "sink has no variable 'u2' (did you mean 'u'?)",
-                   "input sink.k is not connected",
                    "signal sum: source.label is a String",
                    "sink has no variable 'lenght' (did you mean 'length'?)"):
         assert needle in proc.stderr, (needle, proc.stderr)
     assert "Traceback" not in proc.stderr
+
+
+def test_an_unconnected_input_keeps_its_declared_start_value(foreign, tmp_path):
+    """As in fmpy, libcosim and OMSimulator: valid, with a warning from validate; the run uses the
+    start value the FMU declares (the sink's k starts at 0: twice = 0 throughout)."""
+    system = tmp_path / "open.toml"
+    system.write_text(SYSTEM.format(fmu_dir=foreign).replace('[[connections]]\nfrom = "source.n"\nto = "sink.k"\n', ""))
+    proc = orchestrator("validate", system)
+    assert proc.returncode == 0, proc.stderr
+    assert "warning: input sink.k is not connected: it keeps its declared start value 0" in proc.stderr
+    out = tmp_path / "open"
+    assert orchestrator("run", system, "--out", out, "--no-plot").returncode == 0
+    assert read_results(out / "results.csv")["sink.twice"].tolist() == [0] * 21
 
 
 def test_info_shows_every_type(foreign):

@@ -25,6 +25,16 @@ def test_a_small_frontier(tmp_path):
     assert float(ndob_0["perceptual_error"]) <= 0.15 < float(table[(1, "wave", 0.0, False, True)]["perceptual_error"])
     assert report["t_star"] == {(1, "ndob"): 0.0, (1, "wave"): None}
     assert "| ndob | 0 ms |" in text and "| wave | none |" in text
+    # absolute stability where a law is linear: from the excited run and one excited at the environment
+    for key in ((1, "ndob", 0.0), (1, "wave", 0.0), (1, "wave", 0.1)):
+        verdict = report["absolute"][key]
+        if verdict["frequency_conditions"]:
+            assert f"| holds (min eta {verdict['eta_min']:.3g}) |" in text
+        else:       # the cell names what fails
+            assert verdict["eta_min"] < 1 or min(verdict["re_h11_min"], verdict["re_h22_min"]) < 0
+            assert "| fails: " in text
+    assert (1, "ndob", 0.1) not in report["absolute"]           # unstable: nothing to judge
+    assert len(list((tmp_path / "spectra").glob("*.environment.npz"))) == 3
     for fig in report["figures"]:
         assert fig.stat().st_size > 10_000
 

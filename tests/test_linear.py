@@ -110,11 +110,12 @@ def test_the_linear_loop_equilibrium_has_the_matrix_eigenvalues():
     z_hand = np.linalg.eigvals(A)
     a = analyse(system, 1.0, 0.0)
     assert a.kind == "equilibrium" and a.grid_rounds == 1 and a.converged
-    # the energy ports' running energy and held power are the only entries beyond the matrix's
-    # (they never act on the loop: readouts, left out of the spectrum)
+    # the energy ports' running energy, held force and port position are the only entries beyond
+    # the matrix's (they never act on the loop: readouts, left out of the spectrum)
     names = Loop(system).names
-    assert sorted(a.readouts) == ["controller.[0]:port_energy", "controller.[1]:held_power",
-                                  "controller_remote.[0]:port_energy", "controller_remote.[1]:held_power"]
+    assert sorted(a.readouts) == ["controller.[0]:port_energy", "controller.[1]:held_force",
+                                  "controller.[2]:port_position", "controller_remote.[0]:port_energy",
+                                  "controller_remote.[1]:held_force", "controller_remote.[2]:port_position"]
     assert a.state_size - len(a.readouts) == len(A)
     loop_part = [i for i, n in enumerate(names) if n not in a.readouts]
     z = np.linalg.eigvals(a.monodromy[np.ix_(loop_part, loop_part)]) * math.exp(a.log_scale)

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from controllers.registry import LAWS
-from orchestrator.checks import build_system, check_variables, derive_order, variable_problems
+from orchestrator.checks import build_system, check_variables, derive_order, input_warnings, variable_problems
 from orchestrator.links import build_links
 from orchestrator.scenario import load_file, merge
 from orchestrator.system import Connection, InvalidSystem
@@ -460,7 +460,9 @@ def test_every_variable_problem_is_reported_together():
     problem_with(problems, "slave.bogus -> environment.x", "slave has no variable 'bogus'")
     problem_with(problems, "components.master.start", "no variable 'bogus_param'")
     problem_with(problems, "master.xd -> operator.f", "output wired to output")
-    problem_with(problems, "input operator.xd is not connected")
+    # operator.xd is left unconnected: FMI 2.0 inputs declare a start value, so it is valid and a warning
+    assert not any("operator.xd" in p for p in problems)
+    assert input_warnings(system) == ["input operator.xd is not connected: it keeps its declared start value 0"]
     problem_with(problems, "components.slave.start.q", "cannot be given a start value")
     problem_with(problems, "components.operator.start.fr_profile", "String")
     problem_with(problems, "components.controller.start.knows_f_r_dot", "Boolean")
@@ -469,7 +471,7 @@ def test_every_variable_problem_is_reported_together():
     problem_with(problems, "components.controller.start.k_e", "Real")
     problem_with(problems, "components.master.start.d_count", "Integer")
     problem_with(problems, "record", "master.tau", "only outputs")
-    assert len(problems) == 11
+    assert len(problems) == 10
 
 
 def test_configure_reports_structural_and_variable_problems_together():
@@ -482,11 +484,16 @@ def test_configure_reports_structural_and_variable_problems_together():
 
 
 def test_an_unconnected_input_with_a_start_value_is_fine():
+    """Declared by its FMU (a warning says it is not connected) or given in the system (silent)."""
     data = case_data(1)
     data["connections"] = [c for c in data["connections"] if c["to"] != "operator.xd"]
-    problem_with(invalid(check_variables, build_system(copy.deepcopy(data))), "operator.xd", "not connected")
+    system = build_system(copy.deepcopy(data))
+    check_variables(system)
+    assert input_warnings(system) == ["input operator.xd is not connected: it keeps its declared start value 0"]
     data["components"]["operator"]["start"]["xd"] = 0.0
-    check_variables(build_system(data))
+    system = build_system(data)
+    check_variables(system)
+    assert input_warnings(system) == []
 
 
 # -- structural problems found by review, now reported ------------------------------------------

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
+from orchestrator.system import InvalidSystem
 from studies.boundaries import bisect, find_all
 from studies import sweep
 from studies.transparency import JND
@@ -50,22 +51,27 @@ def test_grid_is_the_product_and_symmetric_delays_pair_up():
     assert len({p.key for p in pts}) == len(pts)
 
 
-def test_sweep_writes_rows_resumes_and_records_failures(tmp_path, backend):
+def test_sweep_writes_rows_resumes_and_refuses_points_that_can_never_run(tmp_path, backend):
     out = tmp_path / "sweep"
     good = [Point(1, "ndob"), Point(1, "mssmc", delay_fwd=1e-3, delay_bwd=1e-3)]
-    bad = Point(1, "ndob", delay_fwd=1.5e-3)   # not a whole number of 1 ms steps
-    rows = run_sweep(good + [bad], out, progress=False, **backend)
-    assert len(rows) == 3 and set(REQUIRED) <= set(rows[0]) and list(rows[0]) == list(COLUMNS)
-    failed = [r for r in rows if r["status"] == "failed"]
-    assert len(failed) == 1 and "nearest valid: 0.001 or 0.002" in failed[0]["error"]
-    assert all(r["stable"] == "True" for r in rows if r["status"] != "failed")
+    # not a whole number of 1 ms steps: refused before any run, nothing written
+    with pytest.raises(InvalidSystem, match="delay 0.0015 s on .* nearest valid: 0.001 or 0.002"):
+        run_sweep(good + [Point(1, "ndob", delay_fwd=1.5e-3)], out, progress=False, **backend)
+    assert not (out / "points.csv").exists()
+    # a start value the model refuses when it initialises: the others run and are cached, it is not
+    with pytest.raises(InvalidSystem, match=r"case 1 wave .* controller.b=0: controller refused to start "
+                                            r"\(exitInitializationMode\): invalid parameter: b = 0.0"):
+        run_sweep(good + [Point(1, "wave", sets=("controller.b=0",))], out, progress=False, **backend)
+    rows = rows_of(out / "points.csv")
+    assert len(rows) == 2 and set(REQUIRED) <= set(rows[0]) and list(rows[0]) == list(COLUMNS)
+    assert all(r["stable"] == "True" and r["status"] == "completed" for r in rows)
     first = rows_of(out / "points.csv")
     # interrupted and re-run: nothing that finished is recomputed (the file is only appended to)
     more = good + [Point(1, "occ", )]
     rows = run_sweep(more, out, progress=False, **backend)
     again = rows_of(out / "points.csv")
-    assert again[:3] == first and len(again) == 4
-    assert json.loads((out / "points.json").read_text())[3]["controller"] == "occ"
+    assert again[:2] == first and len(again) == 3
+    assert json.loads((out / "points.json").read_text())[2]["controller"] == "occ"
 
 
 def test_identical_inputs_give_identical_rows(tmp_path, backend):
@@ -137,7 +143,7 @@ def test_sweep_command_line(tmp_path):
 
 
 def test_dask_backend_gives_the_same_rows_as_the_local_one(tmp_path, dask_scheduler):
-    points = [Point(1, "ndob"), Point(1, "occ", delay_fwd=5e-3, delay_bwd=5e-3), Point(1, "ndob", delay_fwd=1.5e-3)]
+    points = [Point(1, "ndob"), Point(1, "occ", delay_fwd=5e-3, delay_bwd=5e-3), Point(1, "ndob", delay_fwd=3e-3)]
     local = run_sweep(points, tmp_path / "local", workers=2, progress=False)
     remote = run_sweep(points, tmp_path / "dask", scheduler=dask_scheduler, progress=False)
 
@@ -145,7 +151,7 @@ def test_dask_backend_gives_the_same_rows_as_the_local_one(tmp_path, dask_schedu
         return sorted(({k: v for k, v in r.items() if k != "wall_time_s"} for r in rows), key=lambda r: r["key"])
 
     assert comparable(local) == comparable(remote)
-    assert {r["status"] for r in remote} == {"completed", "failed"}
+    assert {r["status"] for r in remote} == {"completed"} and {r["stable"] for r in remote} == {"True", "False"}
 
 
 def test_study_document_covers_every_case_and_controller():
@@ -176,3 +182,27 @@ def test_fmus_built_from_other_sources_make_a_cached_point_run_again(tmp_path):
     again = Point(2, "tdpa", fmus=sweep.fmus_version(tmp_path))
     assert again.key != first.key and again == first        # the same settings, other models
     assert Point(2, "tdpa").fmus == sweep.fmus_version()    # by default the FMUs the sweep runs
+
+
+def test_one_sweep_per_output_folder_at_a_time(tmp_path):
+    """A second store on a folder in use is refused (no duplicate rows from two sweeps); the
+    lock goes with close(), and with the process that held it."""
+    from studies.sweep import OutputInUse, PointStore
+    first = PointStore(tmp_path)
+    with pytest.raises(OutputInUse, match="is in use by another sweep"):
+        PointStore(tmp_path)
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.path.insert(0, sys.argv[1]); "
+                               "from studies.sweep import PointStore; store = PointStore(sys.argv[2]); print(flush=True); "
+                               "time.sleep(60)", str(ROOT), str(tmp_path / "other")], stdout=subprocess.PIPE, text=True)
+    try:
+        holder.stdout.readline()
+        proc = subprocess.run([sys.executable, "-m", "studies", "sweep", "--case", "1", "--controller", "ndob",
+                               "--out", tmp_path / "other", "--no-progress"], capture_output=True, text=True,
+                              cwd=ROOT, timeout=120)
+        assert proc.returncode == 2 and "is in use by another sweep" in proc.stderr, proc.stderr
+    finally:
+        holder.kill()
+        holder.wait()
+    first.close()
+    PointStore(tmp_path).close()
+    PointStore(tmp_path / "other").close()     # its holder died: the lock went with it
