@@ -312,11 +312,17 @@ def _absolute_cell(controller: str, verdict: dict | None) -> str:
         return f"environment-excited run {verdict['status']}"
     if verdict["frequency_conditions"]:
         return f"holds (min eta {verdict['eta_min']:.3g})"
-    failing = [f"{label} {verdict[key]:.3g}" for label, key, bound in (("min eta", "eta_min", 1.0),
-                                                                       ("min Re h11", "re_h11_min", 0.0),
-                                                                       ("min Re h22", "re_h22_min", 0.0))
+    failing = [f"{label} {_below(verdict[key], bound)}" for label, key, bound in (("min eta", "eta_min", 1.0),
+                                                                                 ("min Re h11", "re_h11_min", 0.0),
+                                                                                 ("min Re h22", "re_h22_min", 0.0))
                if verdict[key] < bound]
     return "fails: " + ", ".join(failing)
+
+
+def _below(value: float, bound: float) -> str:
+    """A value that fails its bound, never printed as the bound itself (0.99996 as 1 - 4e-05)."""
+    text = f"{value:.3g}"
+    return f"{bound:g} - {bound - value:.1g}" if float(text) >= bound else text
 
 
 def _felt_cells(ex: dict) -> list[str]:

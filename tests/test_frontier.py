@@ -50,3 +50,9 @@ def test_the_findings_name_the_delays_that_fail_between_stable_ones():
     text = "\n".join(findings(table, (2,), ("tdpa",), tuple(rows), False))
     assert ("Case 2, **tdpa**: stable at every delay up to 20 ms except 2 ms (unstable: a sustained oscillation "
             "of 3 forcing periods), 5 ms (undecided).") in text
+
+
+def test_a_failing_value_is_never_printed_as_its_bound():
+    from studies.frontier import _below
+    assert _below(0.99996, 1.0) == "1 - 4e-05" and _below(0.998, 1.0) == "0.998"
+    assert _below(-4.23, 0.0) == "-4.23" and _below(-2e-19, 0.0) == "-2e-19"
