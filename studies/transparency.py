@@ -82,7 +82,8 @@ def responses(data: dict, spec: ProfileSpec, series: dict) -> tuple[np.ndarray, 
     Returns (omega, responses, coherences)."""
     from scipy import signal
     t = np.asarray(data["time"])
-    r = np.array([make_profile(spec).value(x) for x in t])
+    value = make_profile(spec).value
+    r = np.array([value(x) for x in t.tolist()])
     fs = 1.0 / float(np.median(np.diff(t)))
     keep = t > t[-1] - PERIODS * spec.base_period + 0.5 / fs
     n = int(round(spec.base_period * fs))
