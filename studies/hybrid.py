@@ -4,7 +4,7 @@ by co-simulation, with its felt mass, damping and stiffness; docs/TRANSPARENCY.m
 Use: `run_transparency(out, cases, controllers, delays, workers)`; per (case, law, one-way
 delay) two co-simulations of the FMUs at the case's operating point, one with the operator's
 force and one with the environment's carrying the same multisine (studies.sweep.EXCITATION),
-give H per excited frequency (studies.transparency.hybrid_matrix). T* per law is
+give H per excited frequency (studies.transparency.hybrid_of). T* per law is
 `teleop frontier`'s (docs/DELAY.md): it needs the whole delay grid.
 """
 from __future__ import annotations
@@ -74,13 +74,13 @@ def environment_column(case: int, controller: str, delay: float) -> dict:
 
 def identify_point(operator_run: dict, environment_run: dict) -> dict:
     """H, Z-width, Llewellyn's frequency conditions and the felt impedance of one point."""
-    from studies.transparency import excitation_spec, hybrid_matrix, identify, llewellyn, z_width
+    from studies.transparency import excitation_spec, hybrid_of, identify, llewellyn, port_responses, z_width
     start = operator_run["start"]
     env, ctrl = start["environment"], start["controller"]
-    h = hybrid_matrix((operator_run["series"], excitation_spec(start["operator"])),
-                      (environment_run["series"], excitation_spec(environment_run["start"]["environment"])))
-    free, wall = z_width(h)
     felt = identify(operator_run["series"], start["operator"], env["b"], env["k"], ctrl["alpha"], ctrl["beta"])
+    h = hybrid_of(felt.pop("ports"), port_responses(environment_run["series"],
+                                                     excitation_spec(environment_run["start"]["environment"])))
+    free, wall = z_width(h)
     return {"h": h, "z_free": free, "z_wall": wall, "llewellyn": llewellyn(h), "felt": felt}
 
 
@@ -113,7 +113,7 @@ def linearised_hybrid(case: int, controller: str, delay: float, omega, sets: tup
     if a.grid_rounds != 1:
         raise ValueError(f"case {case} {controller}: a component steps every {a.grid_rounds} base steps: the "
                          "linearised loop repeats only over that many, with no single H at the base step")
-    A = a.monodromy * np.exp(a.log_scale)
+    A, eye = a.monodromy * np.exp(a.log_scale), np.eye(loop.size)
     w = np.asarray(omega, dtype=float)
     z = np.exp(1j * w * loop.h)
     ports = {"F_h": ("operator.f", np.ones_like(z)), "V_h": ("master.q", loop.teleop.master.params.l * (z - 1) / loop.h),
@@ -132,7 +132,7 @@ def linearised_hybrid(case: int, controller: str, delay: float, omega, sets: tup
             d = (round_with(0.0, eps) - round_with(0.0, -eps)) / (2 * eps)
         finally:
             contact.value, contact.derivative = contact.scalar
-        x = np.stack([np.linalg.solve(zi * np.eye(loop.size) - A, (b + 1j * wi * d) * zi) for zi, wi in zip(z, w)])
+        x = np.stack([np.linalg.solve(zi * eye - A, (b + 1j * wi * d) * zi) for zi, wi in zip(z, w)])
         columns.append({port: factor * x[:, loop.slot(column)] for port, (column, factor) in ports.items()})
     return {"omega": w, **hybrid_from_columns(*columns), "stable": a.stable, "rho_step": a.rho_step}
 

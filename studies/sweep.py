@@ -220,14 +220,14 @@ def _simulate(point: Point) -> dict:
                    factor_eP=verdict.signals["e_P"].factor if "e_P" in verdict.signals else None,
                    factor_eF=verdict.signals["e_F"].factor if "e_F" in verdict.signals else None)
     if point.excite and not row["diverged"]:
-        from studies.transparency import excitation_spec, identify, port_responses
+        from studies.transparency import identify
         env, ctrl = system.component("environment").start, system.component("controller").start
         ident = identify(data, system.component("operator").start, env["b"], env["k"], ctrl["alpha"], ctrl["beta"])
         row["transparency_error"] = ident["error"]
         row["transparency_error_magnitude"] = ident["error_magnitude"]
         row.update({k: ident[k] for k in COLUMNS if k.startswith(("felt_", "ideal_")) or k == "perceptual_error"})
         # and the operator-excited column of the hybrid matrix, for its absolute stability (frontier)
-        ports = port_responses(data, excitation_spec(system.component("operator").start))
+        ports = ident.pop("ports")
         row["_spectra"] = {**ident, **{f"port_{k}": v for k, v in ports.items()}}
     return row
 

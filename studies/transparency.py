@@ -100,10 +100,15 @@ def responses(data: dict, spec: ProfileSpec, series: dict) -> tuple[np.ndarray, 
 
 
 def identify(data: dict, operator_start: dict, b_e: float, k_e: float, alpha: float, beta: float) -> dict:
+    """Z_t, G_P, G_F, the felt impedance and the errors of an operator-excited run; "ports" is
+    its column of the hybrid matrix (`port_responses`), from the same cross-spectra."""
     ports = held_ports(data)
-    series = {"vm": ports["V_h"], "fh": ports["F_h"], "xm": np.asarray(data["master.x"])[:-1],
-              "xs": np.asarray(data["slave.x"])[:-1], "fe": beta * ports["F_e"]}
-    w, s, coherence = responses(ports, excitation_spec(operator_start), series)
+    w, s, coherence = responses(ports, excitation_spec(operator_start),
+                                {**_port_series(ports), "xm": np.asarray(data["master.x"])[:-1],
+                                 "xs": np.asarray(data["slave.x"])[:-1]})
+    column = _column(w, s, coherence)
+    s = {"vm": s["V_h"], "fh": s["F_h"], "xm": s["xm"], "xs": s["xs"], "fe": beta * s["F_e"]}
+    coherence = {"vm": coherence["V_h"], "fh": coherence["F_h"]}
     z_t = s["fh"] / s["vm"]
     z_e = b_e + k_e / (1j * w)
     ratio = z_t / (beta / alpha * z_e)
@@ -111,7 +116,7 @@ def identify(data: dict, operator_start: dict, b_e: float, k_e: float, alpha: fl
     g_f = s["fe"] / s["fh"]
     scale = beta / alpha
     felt = felt_impedance(w, z_t)
-    return {"omega": w, "z_t": z_t, "z_ideal": scale * z_e, "ratio": ratio, "g_p": g_p, "g_f": g_f,
+    return {"omega": w, "z_t": z_t, "z_ideal": scale * z_e, "ratio": ratio, "g_p": g_p, "g_f": g_f, "ports": column,
             "coherence_vm": coherence["vm"], "coherence_fh": coherence["fh"],
             "error": float(np.mean(np.abs(np.log(ratio)))),
             "error_magnitude": float(np.mean(np.abs(np.log10(np.abs(ratio))))),
@@ -147,8 +152,18 @@ def port_responses(data: dict, spec: ProfileSpec) -> dict:
     """One column of the hybrid matrix's data: the responses of F_h, V_h, V_s, F_e (held_ports)
     to the run's multisine `spec`, with omega and the worst coherence."""
     ports = held_ports(data)
-    w, resp, coherence = responses(ports, spec, {k: v for k, v in ports.items() if k != "time"})
-    return {"omega": w, **resp, "coherence": min(float(np.min(c)) for c in coherence.values())}
+    return _column(*responses(ports, spec, _port_series(ports)))
+
+
+PORTS = ("F_h", "V_h", "V_s", "F_e")
+
+
+def _port_series(ports: dict) -> dict:
+    return {k: ports[k] for k in PORTS}
+
+
+def _column(w, resp: dict, coherence: dict) -> dict:
+    return {"omega": w, **{k: resp[k] for k in PORTS}, "coherence": min(float(np.min(coherence[k])) for k in PORTS)}
 
 
 def hybrid_matrix(operator_run: tuple[dict, ProfileSpec], environment_run: tuple[dict, ProfileSpec]) -> dict:
