@@ -17,13 +17,15 @@ right-hand side of the continuous-time reference, so the equations are not writt
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 
 from plant.params import Checked, param
 from plant.robot import RobotParams
 
 
-@dataclass(frozen=True)
-class Measurements:
+# built at every controller step: immutable named tuples (a frozen dataclass's __init__, one
+# object.__setattr__ per field, costs 4 times as much)
+class Measurements(NamedTuple):
     q_m: float = 0.0
     qd_m: float = 0.0
     q_s: float = 0.0
@@ -43,8 +45,7 @@ MEASUREMENT_UNITS = {
 }
 
 
-@dataclass(frozen=True)
-class Commands:
+class Commands(NamedTuple):   # per step, like Measurements
     tau_m: float
     tau_s: float
     e_P: float
@@ -112,8 +113,7 @@ class Modal:
         return (a * be + al * b) / det, al * (a - b) / det, be * (a - b) / det, (a * al + be * b) / det
 
 
-@dataclass(frozen=True)
-class TaskSpace:
+class TaskSpace(NamedTuple):   # per step, like Measurements
     """Task-space and modal quantities of one measurement (eq. 3, 11)."""
 
     x_m: float

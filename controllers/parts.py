@@ -117,11 +117,11 @@ def continuous(law_cls, gains_cls) -> type:
     units = {**COMMAND_UNITS, **estimates}
 
     class ContinuousPart(Part):
-        inputs = tuple(Port(f.name, *MEASUREMENT_UNITS[f.name], wire=MEASUREMENT_SOURCES[f.name])
-                       for f in fields(Measurements))
-        outputs = tuple(Port(f.name, *units[f.name], wire=COMMAND_TARGETS.get(f.name, ""),
-                             record=f.name not in ("e_P", "e_F"))   # the true e_P, e_F are the system's signals
-                        for f in fields(Commands))
+        inputs = tuple(Port(name, *MEASUREMENT_UNITS[name], wire=MEASUREMENT_SOURCES[name])
+                       for name in Measurements._fields)
+        outputs = tuple(Port(name, *units[name], wire=COMMAND_TARGETS.get(name, ""),
+                             record=name not in ("e_P", "e_F"))   # the true e_P, e_F are the system's signals
+                        for name in Commands._fields)
         parameters = (ParameterGroup(gains_cls),) + MODEL_GROUPS
 
         def __init__(self, law):
@@ -133,16 +133,13 @@ def continuous(law_cls, gains_cls) -> type:
 
         def start(self, y):
             state, commands = sampled.start(self.law, Measurements(*y))
-            return state, astuple(commands)
+            return state, commands   # a named tuple: the outputs in their order
 
         def step(self, state, y, dt):
             state, commands = sampled.step(self.law, state, Measurements(*y), dt)
-            return state, astuple(commands)
+            return state, commands   # a named tuple: the outputs in their order
 
     ContinuousPart.__name__ = ContinuousPart.__qualname__ = f"{law_cls.__name__}Part"
     ContinuousPart.__doc__ = law_cls.__doc__
     return ContinuousPart
 
-
-def astuple(commands: Commands) -> tuple:
-    return (commands.tau_m, commands.tau_s, commands.e_P, commands.e_F, commands.dist_hat_1, commands.dist_hat_2)

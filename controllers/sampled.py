@@ -13,13 +13,12 @@ approximation. The call order of a sampled controller is: `start` at the first s
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from controllers.common import Commands, Law, Measurements
 
 
-@dataclass(frozen=True)
-class ControllerState:
+class ControllerState(NamedTuple):   # per step, like controllers.common.Measurements
     xc: tuple[float, ...]       # law states at the last sample
     forcing: tuple[float, ...]  # r held since the last sample
 

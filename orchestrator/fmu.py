@@ -314,6 +314,8 @@ class FmuComponent:
         self._push = [(typed, getattr(self._dll, f"{prefix}Set{k}"), f"{prefix}Set{k}") for k, typed in self._in.items()]
         self._pull = [(typed, getattr(self._dll, f"{prefix}Get{k}"), f"{prefix}Get{k}") for k, typed in self._out.items()]
         self._step_function = f"{prefix}DoStep"
+        if prefix == "fmi2" and list(self._in) == ["Real"] and list(self._out) == ["Real"]:
+            self.exchange = self._doubles_exchange()
 
     def _apply_start_values(self) -> None:
         for name, value in self._start.items():
@@ -370,6 +372,39 @@ class FmuComponent:
         if status:
             status = self._check(self._step_function, status)
         return status != DISCARD and not terminate
+
+    def exchange(self, time: float, step: float) -> bool:
+        """push_inputs, do_step and, if the step was taken, pull_outputs: the master's one call
+        per step (replaced by a leaner one of the same meaning for FMI 2.0 doubles, `setup`)."""
+        self.push_inputs()
+        if not self.do_step(time, step):
+            return False
+        self.pull_outputs()
+        return True
+
+    def _doubles_exchange(self):
+        """exchange for an FMI 2.0 FMU whose connected inputs and needed outputs are all Real:
+        the three C calls on the fixed buffers, everything bound once (the master's cost per
+        step is mostly Python's per-call overhead)."""
+        (inputs, set_real, set_name), = self._push
+        (outputs, get_real, get_name), = self._pull
+        c, do_step, check = self._c, self._dll.fmi2DoStep, self._check
+        refs_in, n_in, buf_in = inputs.refs, inputs.n, inputs.buffer
+        refs_out, n_out, buf_out = outputs.refs, outputs.n, outputs.buffer
+
+        def exchange(time: float, step: float) -> bool:
+            self.time = time
+            status = set_real(c, refs_in, n_in, buf_in)
+            if status:
+                check(set_name, status)
+            status = do_step(c, time, step, 1)
+            if status and check("fmi2DoStep", status) == DISCARD:
+                return False
+            status = get_real(c, refs_out, n_out, buf_out)
+            if status:
+                check(get_name, status)
+            return True
+        return exchange
 
     def close(self) -> None:
         if self._instantiated and self._fatal:

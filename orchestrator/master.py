@@ -2,8 +2,9 @@
 
 Components are anything with the `Component` shape (an FMU, or a fake in the tests):
 `input_names`, `output_names`, numpy arrays `inputs` / `outputs`, and the calls, in this order:
-setup(t0, t_end); exit_initialization() (after its inputs are written); then per step:
-push_inputs(), do_step(t, h) -> bool (False: discarded), pull_outputs(); close().
+setup(t0, t_end); exit_initialization() (after its inputs are written); then per step
+exchange(t, h) -> bool: write `inputs` into the model, step, and read `outputs` back (False:
+the step was discarded, outputs not read); close().
 
 Time is t_k = t0 + k h from the integer round counter k, never accumulated.
 
@@ -47,9 +48,7 @@ class Component(Protocol):
 
     def setup(self, start_time: float, stop_time: float) -> None: ...
     def exit_initialization(self) -> None: ...
-    def push_inputs(self) -> None: ...
-    def do_step(self, time: float, step: float) -> bool: ...
-    def pull_outputs(self) -> None: ...
+    def exchange(self, time: float, step: float) -> bool: ...
     def close(self) -> None: ...
 
 
@@ -80,6 +79,7 @@ class _Plan:
     def __init__(self, comp: Component, start: int, rate: int):
         self.comp, self.rate = comp, rate
         self.start, self.stop = start, start + len(comp.output_names)
+        self.columns = slice(self.start, self.stop)
         self.src: np.ndarray = np.zeros(0, dtype=np.intp)
         self.offset: np.ndarray = np.zeros(0, dtype=np.intp)   # row = (k + offset) % depth
         self.common_offset: int | None = None                   # all inputs from one row (the usual case)
@@ -87,6 +87,7 @@ class _Plan:
         self.phase = 0                                          # due at rounds k with (k + phase) % rate == 0
         self.pending = np.zeros(len(comp.output_names))
         self.arrival = -1
+        self.gather = self.exchange = self.outputs = None   # bound in initialize, after the setup
 
 
 class MasterAlgorithm:
@@ -137,19 +138,32 @@ class MasterAlgorithm:
     def time_of(self, k: int) -> float:
         return self.start_time + k * self.step
 
-    def _gather(self, plan: _Plan, k: int) -> None:
+    def _gatherer(self, plan: _Plan) -> Callable[[int], None]:
+        """gather(k): write the component's inputs for round k from the history (bound once per
+        run: the master's cost per step is mostly Python's per-call overhead)."""
+        history, depth, inputs = self.history, self.depth, plan.comp.inputs
         if plan.common_offset is not None:
-            np.take(self.history[(k + plan.common_offset) % self.depth], plan.src, out=plan.comp.inputs)
-            return
-        if len(plan.src):
-            plan.comp.inputs[:] = self.history[(k + plan.offset) % self.depth, plan.src]
-        for i, column, rows in plan.scheduled:
-            plan.comp.inputs[i] = self.history[rows[k] % self.depth, column]
+            offset, src = plan.common_offset, plan.src
+
+            def gather(k: int) -> None:
+                history[(k + offset) % depth].take(src, out=inputs)
+            return gather
+        offsets, src, scheduled = plan.offset, plan.src, plan.scheduled
+
+        def gather(k: int) -> None:
+            if len(src):
+                inputs[:] = history[(k + offsets) % depth, src]
+            for i, column, rows in scheduled:
+                inputs[i] = history[rows[k] % depth, column]
+        return gather
 
     def initialize(self, stop_time: float) -> np.ndarray:
         """Set up every component and return the outputs published at t0."""
         for plan in self.plans:
             plan.comp.setup(self.start_time, stop_time)
+            # bound after setup: a component may choose its exchange there (FmuComponent does)
+            plan.gather = self._gatherer(plan)
+            plan.exchange, plan.outputs = plan.comp.exchange, plan.comp.outputs
         row = self.history[0]
         for plan in self.plans:
             if len(plan.src):
@@ -165,23 +179,21 @@ class MasterAlgorithm:
         nxt = history[(k + 1) % depth]
         now = history[k % depth]
         for plan in self.plans:
-            comp = plan.comp
+            columns = plan.columns
             if (k + plan.phase) % plan.rate == 0:  # due this round
                 first = k + plan.phase - plan.rate if plan.phase else k
-                self._gather(plan, k)
-                comp.push_inputs()
-                if not comp.do_step(self.start_time + first * self.step, plan.rate * self.step):
-                    return comp.name
-                comp.pull_outputs()
+                plan.gather(k)
+                if not plan.exchange(self.start_time + first * self.step, plan.rate * self.step):
+                    return plan.comp.name
                 plan.arrival = first + plan.rate
                 if plan.arrival == k + 1:
-                    nxt[plan.start:plan.stop] = comp.outputs
+                    nxt[columns] = plan.outputs
                     continue
-                plan.pending[:] = comp.outputs
+                plan.pending[:] = plan.outputs
             if plan.arrival == k + 1:
-                nxt[plan.start:plan.stop] = plan.pending
+                nxt[columns] = plan.pending
             else:
-                nxt[plan.start:plan.stop] = now[plan.start:plan.stop]
+                nxt[columns] = now[columns]
         self.k = k + 1
         return None
 

@@ -129,11 +129,9 @@ def simulate_one(path: Path, inputs: list[str], params: list[str], t_end: float,
         rows[0] = comp.outputs
         for k in range(n):
             comp.inputs[:] = [numeric[name][k] for name in signals]
-            comp.push_inputs()
-            if not comp.do_step(k * step, step):
+            if not comp.exchange(k * step, step):
                 done = k
                 break
-            comp.pull_outputs()
             rows[k + 1] = comp.outputs
     finally:
         comp.close()

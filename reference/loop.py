@@ -79,16 +79,18 @@ def flatten(obj) -> tuple[list, tuple]:
         if _is_leaf(o):
             leaves.append(o)
             return ("leaf",)
+        if isinstance(o, tuple) and hasattr(type(o), "_fields"):    # a named tuple: a record
+            return ("record", type(o), tuple((name, walk(v)) for name, v in zip(o._fields, o)))
         if isinstance(o, tuple):
             return ("tuple", tuple(walk(v) for v in o))
         if isinstance(o, list):
             return ("list", tuple(walk(v) for v in o))
         if is_dataclass(o) and not isinstance(o, type):
-            return ("dataclass", type(o), tuple((f.name, walk(getattr(o, f.name))) for f in fields(o)))
+            return ("record", type(o), tuple((f.name, walk(getattr(o, f.name))) for f in fields(o)))
         if o is None or isinstance(o, (bool, int, str)):
             return ("const", o)
         raise UnsupportedSystem(f"a controller part's state holds a {type(o).__name__}: expected dataclasses, "
-                                "tuples, lists, floats, ints, bools, strings or None")
+                                "(named) tuples, lists, floats, ints, bools, strings or None")
 
     return leaves, walk(obj)
 
@@ -104,7 +106,7 @@ def unflatten(structure: tuple, leaves) -> object:
             return tuple(build(v) for v in s[1])
         if kind == "list":
             return [build(v) for v in s[1]]
-        if kind == "dataclass":
+        if kind == "record":
             return s[1](**{name: build(v) for name, v in s[2]})
         return s[1]
 
@@ -118,7 +120,7 @@ def leaf_paths(structure: tuple, prefix: str = "") -> list[str]:
         return [prefix or "value"]
     if kind in ("tuple", "list"):
         return [p for i, child in enumerate(structure[1]) for p in leaf_paths(child, f"{prefix}[{i}]")]
-    if kind == "dataclass":
+    if kind == "record":
         return [p for name, child in structure[2] for p in leaf_paths(child, f"{prefix}.{name}" if prefix else name)]
     return []
 
@@ -149,7 +151,7 @@ def compile_structure(structure: tuple):
                 parts.append(b)
             inner = ", ".join(parts)
             return flat, checks, f"({inner},)" if kind == "tuple" else f"[{inner}]"
-        if kind == "dataclass":
+        if kind == "record":
             cls = const(s[1])
             flat, checks, parts = [], [f"type({expr}) is {cls}"], []
             for name, child in s[2]:

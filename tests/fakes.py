@@ -72,6 +72,13 @@ class FakeComponent:
         self._record("pull_outputs")
         self.outputs[:] = self._model_out
 
+    def exchange(self, time: float, step: float) -> bool:
+        self.push_inputs()
+        if not self.do_step(time, step):
+            return False
+        self.pull_outputs()
+        return True
+
     def close(self) -> None:
         self._record("close")
         self.closed += 1

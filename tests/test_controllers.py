@@ -91,7 +91,7 @@ def estimate_rates(law, xc, y, d_m, d_s, h=1e-5):
 
     def at(sgn):
         xs = tuple(x + sgn * h * v for x, v in zip(xc, xdot))
-        ys = Measurements(*(a + sgn * h * b for a, b in zip(dataclasses.astuple(y), dataclasses.astuple(rate))))
+        ys = Measurements(*(a + sgn * h * b for a, b in zip(y, rate)))
         c, _ = law.evaluate(xs, ys)
         return np.array([c.dist_hat_1, c.dist_hat_2])
 
@@ -609,7 +609,7 @@ def test_ndob_f_r_dot_knowledge_matters_only_when_f_r_dot_is_nonzero():
     den = model.beta * model.b_e + model.alpha * model.b_h
     for _ in range(10):
         y, xc = random_measurements(rng), random_state(rng, known, 100)
-        y0 = dataclasses.replace(y, f_rh_dot=0.0, f_re_dot=0.0)
+        y0 = y._replace(f_rh_dot=0.0, f_re_dot=0.0)
         assert known.evaluate(xc, y0) == unknown.evaluate(xc, y0)
         (ck, rk), (cu, ru) = known.evaluate(xc, y), unknown.evaluate(xc, y)
         # the estimates and the observer forcing do not depend on the switch (F_F + u_F cancels) ...
@@ -694,7 +694,7 @@ def test_teleop_model_rejects_bad_values(kwargs, name):
     assert str(err.value).startswith(f"{name} = ")
 
 
-def test_commands_are_frozen():
+def test_commands_are_immutable():
     c = Commands(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(AttributeError):
         c.tau_m = 0.0

@@ -9,6 +9,7 @@ first advances its states over the elapsed step, then samples the inputs set now
 from __future__ import annotations
 
 from math import isfinite
+from operator import attrgetter
 
 from controllers.registry import law
 from fmisupport import Adapter
@@ -25,12 +26,15 @@ class PartAdapter(Adapter):
         for port in self.part_cls.outputs:
             self.add_port(port.name, port.unit, port.description, port.type, "output")
         self.input_names = tuple(p.name for p in self.part_cls.inputs)
+        # one C-level call per step for all inputs (attrgetter of one name gives the bare value)
+        read = attrgetter(*self.input_names) if self.input_names else (lambda slave: ())
+        self._read_inputs = read if len(self.input_names) != 1 else (lambda slave: (read(slave),))
         self.output_names = tuple(p.name for p in self.part_cls.outputs)
         # positions of the outputs that must stay finite (Real outputs on a wire)
         self.finite = tuple(i for i, p in enumerate(self.part_cls.outputs) if p.type == "Real" and p.wire)
 
     def _inputs(self) -> tuple:
-        return tuple(getattr(self.slave, name) for name in self.input_names)
+        return self._read_inputs(self.slave)
 
     def _publish(self, outputs: tuple) -> None:
         for name, value in zip(self.output_names, outputs):

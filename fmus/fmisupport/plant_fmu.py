@@ -1,6 +1,8 @@
 """FMU adapter of plant.robot: the robot owns its state and integrates (1) inside do_step."""
 from __future__ import annotations
 
+from math import isfinite
+
 from fmisupport import Adapter
 from plant.profiles import ProfileSpec, make_profile
 from plant.robot import RobotParams, advance
@@ -48,7 +50,7 @@ class PlantAdapter(Adapter):
         s = self.slave
         q, qd = advance(self.model, self.disturbance, current_time, s.q, s.qd, s.tau, s.f_ext, step_size, s.h_int)
         end = current_time + step_size
-        if not self.discard_if_not_finite(end, q=q, qd=qd):
-            return False
+        if not (isfinite(q) and isfinite(qd)):   # the message only when it is needed
+            return self.discard_if_not_finite(end, q=q, qd=qd)
         self._publish(end, q, qd)
         return True
