@@ -20,6 +20,7 @@ Writes bench.md and bench.json into --out and prints the table.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import subprocess
 import sys
 import tempfile
@@ -84,20 +85,25 @@ def _raw_loop(system, steps: int):
     for plan in master.plans:
         comp = plan.comp
         real_in, real_out = comp._in["Real"], comp._out["Real"]   # every variable here is a Real
-        plans.append((comp._dll.fmi2SetReal, comp._dll.fmi2DoStep, comp._dll.fmi2GetReal, comp._c,
-                      real_in.refs, real_in.n, real_in.buffer, real_out.refs, real_out.n,
-                      real_out.buffer, list(enumerate(plan.src.tolist())), plan.start))
+        # set and get without ctypes' argument conversion, as the master calls them
+        bare = [ctypes.CFUNCTYPE(ctypes.c_int)(ctypes.cast(f, ctypes.c_void_p).value)
+                for f in (comp._dll.fmi2SetReal, comp._dll.fmi2GetReal)]
+        plans.append((bare[0], comp._dll.fmi2DoStep, bare[1], comp._c, ctypes.c_void_p(comp._c),
+                      real_in.refs, ctypes.c_size_t(real_in.n), real_in.buffer, real_out.refs,
+                      ctypes.c_size_t(real_out.n), real_out.buffer, list(enumerate(plan.src.tolist())), plan.start,
+                      real_out.n))
     h, t0 = system.step, system.start_time
     started = time.perf_counter()
     for k in range(steps):
         t = t0 + k * h
-        for set_real, do_step, get_real, c, vr_in, n_in, buf_in, vr_out, n_out, buf_out, src, start in plans:
+        for set_real, do_step, get_real, c, bare_c, vr_in, n_in, buf_in, vr_out, n_out, buf_out, src, start, width \
+                in plans:
             for i, j in src:
                 buf_in[i] = y[j]
-            set_real(c, vr_in, n_in, buf_in)
+            set_real(bare_c, vr_in, n_in, buf_in)
             do_step(c, t, h, 1)
-            get_real(c, vr_out, n_out, buf_out)
-            y[start:start + n_out] = buf_out
+            get_real(bare_c, vr_out, n_out, buf_out)
+            y[start:start + width] = buf_out
     elapsed = time.perf_counter() - started
     master.close()
     return elapsed, y

@@ -388,19 +388,24 @@ class FmuComponent:
         step is mostly Python's per-call overhead)."""
         (inputs, set_real, set_name), = self._push
         (outputs, get_real, get_name), = self._pull
-        c, do_step, check = self._c, self._dll.fmi2DoStep, self._check
-        refs_in, n_in, buf_in = inputs.refs, inputs.n, inputs.buffer
-        refs_out, n_out, buf_out = outputs.refs, outputs.n, outputs.buffer
+        do_step, check = self._dll.fmi2DoStep, self._check
+        # fmi2Set/GetReal without ctypes' conversion of each argument (0.6 us a call): called
+        # with ctypes objects only
+        set_real, get_real = (ctypes.CFUNCTYPE(ctypes.c_int)(ctypes.cast(f, ctypes.c_void_p).value)
+                              for f in (set_real, get_real))
+        c, bare_c = self._c, ctypes.c_void_p(self._c)
+        refs_in, n_in, buf_in = inputs.refs, ctypes.c_size_t(inputs.n), inputs.buffer
+        refs_out, n_out, buf_out = outputs.refs, ctypes.c_size_t(outputs.n), outputs.buffer
 
         def exchange(time: float, step: float) -> bool:
             self.time = time
-            status = set_real(c, refs_in, n_in, buf_in)
+            status = set_real(bare_c, refs_in, n_in, buf_in)
             if status:
                 check(set_name, status)
             status = do_step(c, time, step, 1)
             if status and check("fmi2DoStep", status) == DISCARD:
                 return False
-            status = get_real(c, refs_out, n_out, buf_out)
+            status = get_real(bare_c, refs_out, n_out, buf_out)
             if status:
                 check(get_name, status)
             return True

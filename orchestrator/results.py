@@ -186,7 +186,9 @@ class Recorder:
 
     def _write(self, rows: np.ndarray) -> None:
         if not self.text_columns:
-            np.savetxt(self.csv, rows, delimiter=",", fmt=self.fmt)
+            # the block in one formatting operation: np.savetxt's text, without its loop per row
+            line = ",".join(self.fmt) + "\n"
+            self.csv.write((line * len(rows)) % tuple(rows.ravel().tolist()))
             return
         buffer = io.StringIO()
         writer = csv.writer(buffer, lineterminator="\n")

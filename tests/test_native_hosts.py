@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import glob
 import importlib.util
+import json
 import os
 import shutil
 import subprocess
@@ -380,6 +381,24 @@ def test_the_python_error_that_stops_a_model_reaches_the_c_hosts_logger(host, tm
     proc = run_c(host, spec.write(tmp_path / "s.txt"), tmp_path / "out.csv", expect=3)
     assert any("ModuleNotFoundError" in l[3] and "a_module_this_host_does_not_have" in l[3]
                for l in logs(proc) if l[1] == "Fatal"), proc.stdout
+
+
+def test_the_loaders_own_set_and_get_behave_as_pythonfmus(tmp_path):
+    """The loader calls the model's set_real/get_real itself (fmus/native/loader.c, fast path):
+    the values go in and come out, an unknown value reference is pythonfmu's Fatal with its
+    message, and after fmi2Reset (pythonfmu makes a new Python slave) the calls reach the new one."""
+    proc = subprocess.run([sys.executable, "-I", str(HOSTS / "loader_fast_path.py"), str(fmu_path("MasterPlant"))],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["attribute_left"] is False                       # the loader took the slave
+    assert out["set"] == 0 and out["get"] == [0, [2.0, -1.5, 0.25]]
+    assert out["step"] == 0 and out["after_step"][0] == 0 and out["after_step"][1][0] > 0.25   # pushed by tau
+    assert out["unknown_set"] == out["unknown_get"] == 4         # as pythonfmu alone: Fatal, with its message
+    assert [m for _, m in out["unknown_log"]] == ["Fatal py exception encountered: [setReal] PyObject_CallMethod\n(987654,)",
+                                                 "Fatal py exception encountered: [getReal] PyObject_CallMethod\n(987654,)"]
+    assert out["reset"] == 0 and out["after_reset"] == [0, [-0.5, 0.0]]   # the new slave's start values
+    assert out["set_after_reset"] == 0 and out["get_after_reset"] == [0, [3.0]]
 
 
 def test_install_is_idempotent_and_keeps_the_rest_of_the_archive(tmp_path):

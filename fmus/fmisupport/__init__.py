@@ -11,11 +11,16 @@ from __future__ import annotations
 
 import abc
 import math
+import sys
+import weakref
 from dataclasses import MISSING, fields
 from xml.etree.ElementTree import Element
 
 from fmisupport.exit_guard import release_at_exit
 from fmisupport.fmi import Variable, backend_for
+
+# where a new FMI 2.0 slave names itself to the native loader (its FAST_ATTRIBUTE)
+NEW_SLAVE_ATTRIBUTE = "_teleop_fmu_new_slave"
 
 
 class ModelError(Exception):
@@ -176,6 +181,10 @@ def fmu_class(adapter_cls, **options):
             if backend.version == "3.0":  # FMI 3.0 requires exactly one independent variable (FMI 2.0 none)
                 self.adapter.declare(TIME, self.adapter.start_time)
                 release_at_exit(kwargs.get("resources"), cls.__name__)
+            else:
+                # the native loader calls this slave's set_real and get_real itself, without
+                # pythonfmu's per-call overhead (fmus/native/loader.c, take_fast)
+                setattr(sys, NEW_SLAVE_ATTRIBUTE, weakref.ref(self))
 
         def enter_initialization_mode(self):
             self.initializing = True

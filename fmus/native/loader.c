@@ -12,7 +12,9 @@
  *      isolated configuration, so the host's PATH, PYTHONHOME and PYTHONPATH do not matter and
  *      the host's environment is not modified; then releases the GIL (pythonfmu takes it with
  *      PyGILState_Ensure on every call, from whatever thread calls);
- *   3. dlopens pythonfmu's library and forwards every FMI 2.0 function to it.
+ *   3. dlopens pythonfmu's library and forwards every FMI 2.0 function to it, but for
+ *      fmi2SetReal and fmi2GetReal, which call the model's Python code directly where they can
+ *      (take_fast: pythonfmu's overhead per call is about a third of a small model's step).
  * Before pythonfmu sees an instantiation it turns the resource location (file:/abs,
  * file:///abs, file://localhost/abs, percent-encoded) into a plain path and checks it, checks
  * the GUID against the FMU's modelDescription.xml, and it keeps pythonfmu's logging on so that
@@ -162,6 +164,7 @@ typedef struct {
     size_t n_categories;
     char **categories;
     char *name;
+    void *set_real, *get_real, *messages;   /* the model's, for the fast path (see take_fast); NULL: none */
 } Instance;
 
 /* ---- small helpers ---------------------------------------------------------------------------- */
@@ -899,6 +902,157 @@ static void adopt_thread(void)
     }
 }
 
+/* ---- fmi2SetReal and fmi2GetReal without pythonfmu's overhead -------------------------------------
+ * pythonfmu's fmi2SetReal/fmi2GetReal build every value reference and value with Py_BuildValue,
+ * look the method up by name and scan the model's log queue with three new strings at every
+ * call: about 2 us each, a third of a small model's step.  An FMU of this project names its
+ * Python slave to the loader when the slave is made (a weak reference in sys.FAST_ATTRIBUTE,
+ * fmus/fmisupport/__init__.py), the loader takes its set_real, get_real and log queue right after
+ * pythonfmu's fmi2Instantiate, and calls them itself.  Anything unusual goes through pythonfmu
+ * as before: a Python exception (the call is repeated there, and pythonfmu reports it as it always
+ * does: set_real and get_real have no effect beyond setting and reading the values), or a
+ * message waiting in the log queue (which pythonfmu's repeated call delivers).  fmi2DoStep,
+ * fmi2Reset (a new Python slave: the fast path is taken again) and the rest stay pythonfmu's. */
+#define FAST_ATTRIBUTE "_teleop_fmu_new_slave"
+
+static struct {
+    int ready;   /* 1: resolved, -1: some function is missing (no fast path) */
+    int (*ensure)(void);
+    void (*release)(int);
+    void *(*sys_get)(const char *);
+    int (*sys_set)(const char *, void *);
+    void *(*weak_get)(void *);
+    void *(*get_attr)(void *, const char *);
+    const char *(*utf8)(void *);
+    void *(*tuple_new)(ssize_t);
+    int (*tuple_set)(void *, ssize_t, void *);
+    void *(*long_from)(unsigned long);
+    void *(*float_from)(double);
+    double (*float_as)(void *);
+    void *(*call)(void *, ...);
+    ssize_t (*list_size)(void *);
+    void *(*list_get)(void *, ssize_t);
+    void *(*err_occurred)(void);
+    void (*err_clear)(void);
+    void (*decref)(void *);
+    void *none;
+} Py;
+
+static int resolve_py(void)
+{
+    if (Py.ready) return Py.ready > 0;
+#define PY(field, name) *(void **)&Py.field = dlsym(RTLD_DEFAULT, name)
+    PY(ensure, "PyGILState_Ensure"); PY(release, "PyGILState_Release");
+    PY(sys_get, "PySys_GetObject"); PY(sys_set, "PySys_SetObject"); PY(weak_get, "PyWeakref_GetObject");
+    PY(get_attr, "PyObject_GetAttrString"); PY(utf8, "PyUnicode_AsUTF8");
+    PY(tuple_new, "PyTuple_New"); PY(tuple_set, "PyTuple_SetItem"); PY(long_from, "PyLong_FromUnsignedLong");
+    PY(float_from, "PyFloat_FromDouble"); PY(float_as, "PyFloat_AsDouble"); PY(call, "PyObject_CallFunctionObjArgs");
+    PY(list_size, "PyList_Size"); PY(list_get, "PyList_GetItem");
+    PY(err_occurred, "PyErr_Occurred"); PY(err_clear, "PyErr_Clear"); PY(decref, "Py_DecRef");
+    PY(none, "_Py_NoneStruct");
+#undef PY
+    int ok = Py.ensure && Py.release && Py.sys_get && Py.sys_set && Py.weak_get && Py.get_attr && Py.utf8 &&
+             Py.tuple_new && Py.tuple_set && Py.long_from && Py.float_from && Py.float_as && Py.call &&
+             Py.list_size && Py.list_get && Py.err_occurred && Py.err_clear && Py.decref && Py.none;
+    Py.ready = ok ? 1 : -1;
+    return ok;
+}
+
+static void decref(void *o) { if (o) Py.decref(o); }
+
+static void drop_fast(Instance *inst)
+{
+    decref(inst->set_real); decref(inst->get_real); decref(inst->messages);
+    inst->set_real = inst->get_real = inst->messages = NULL;
+}
+
+/* with the GIL: the slave just made for `inst` (FAST_ATTRIBUTE), if it is this instance's */
+static void take_fast(Instance *inst)
+{
+    void *ref = Py.sys_get(FAST_ATTRIBUTE);   /* borrowed; NULL without an exception when absent */
+    void *slave = ref ? Py.weak_get(ref) : NULL;   /* borrowed; None when gone */
+    void *name = slave && slave != Py.none ? Py.get_attr(slave, "instance_name") : NULL;
+    const char *text = name ? Py.utf8(name) : NULL;
+    if (text && inst->name && strcmp(text, inst->name) == 0) {
+        inst->set_real = Py.get_attr(slave, "set_real");
+        inst->get_real = Py.get_attr(slave, "get_real");
+        inst->messages = Py.get_attr(slave, "log_queue");
+        if (!inst->set_real || !inst->get_real || !inst->messages || Py.list_size(inst->messages) < 0)
+            drop_fast(inst);
+    }
+    decref(name);
+    if (Py.err_occurred()) Py.err_clear();   /* no fast path, nothing else lost */
+    if (ref && Py.sys_set(FAST_ATTRIBUTE, NULL) != 0) Py.err_clear();
+}
+
+/* after pythonfmu made a (new) Python slave for inst; any thread */
+static void refresh_fast(Instance *inst)
+{
+    if (!resolve_py()) return;
+    int gil = Py.ensure();
+    drop_fast(inst);
+    take_fast(inst);
+    Py.release(gil);
+}
+
+static void release_fast(Instance *inst)
+{
+    if (!inst->set_real && !inst->get_real && !inst->messages) return;
+    int gil = Py.ensure();
+    drop_fast(inst);
+    Py.release(gil);
+}
+
+static void *references(const fmi2ValueReference vr[], size_t nvr)
+{
+    void *refs = Py.tuple_new((ssize_t)nvr);
+    for (size_t i = 0; refs && i < nvr; i++) {
+        void *v = Py.long_from(vr[i]);
+        if (!v || Py.tuple_set(refs, (ssize_t)i, v) != 0) {
+            decref(refs);
+            return NULL;
+        }
+    }
+    return refs;
+}
+
+/* 1: done; 0: not done, the caller asks pythonfmu */
+static int fast_set_real(Instance *inst, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    int gil = Py.ensure();
+    void *refs = references(vr, nvr), *values = refs ? Py.tuple_new((ssize_t)nvr) : NULL;
+    for (size_t i = 0; values && i < nvr; i++) {
+        void *v = Py.float_from(value[i]);
+        if (!v || Py.tuple_set(values, (ssize_t)i, v) != 0) {
+            decref(values);
+            values = NULL;
+        }
+    }
+    void *result = values ? Py.call(inst->set_real, refs, values, NULL) : NULL;
+    int done = result && Py.list_size(inst->messages) == 0;
+    if (!result) Py.err_clear();
+    decref(result); decref(values); decref(refs);
+    Py.release(gil);
+    return done;
+}
+
+static int fast_get_real(Instance *inst, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    int gil = Py.ensure();
+    void *refs = references(vr, nvr);
+    void *result = refs ? Py.call(inst->get_real, refs, NULL) : NULL;
+    int done = result && Py.list_size(result) == (ssize_t)nvr;
+    for (size_t i = 0; done && i < nvr; i++) {
+        value[i] = Py.float_as(Py.list_get(result, (ssize_t)i));
+        done = !(value[i] == -1.0 && Py.err_occurred());
+    }
+    done = done && Py.list_size(inst->messages) == 0;
+    if (!done) Py.err_clear();
+    decref(result); decref(refs);
+    Py.release(gil);
+    return done;
+}
+
 /* ---- the FMI 2.0 functions ----------------------------------------------------------------------- */
 static void free_instance(Instance *inst)
 {
@@ -1008,6 +1162,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
         free_instance(inst);
         return NULL;
     }
+    refresh_fast(inst);
     return inst;
 }
 
@@ -1016,6 +1171,7 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
     Instance *inst = instance_of(c);
     if (!inst) return;
     adopt_thread();
+    release_fast(inst);
     P.FreeInstance(inst->inner);
     free_instance(inst);
 }
@@ -1065,16 +1221,11 @@ FORWARD(SetupExperiment, (fmi2Component c, fmi2Boolean toleranceDefined, fmi2Rea
 FORWARD(EnterInitializationMode, (fmi2Component c), (inst->inner))
 FORWARD(ExitInitializationMode, (fmi2Component c), (inst->inner))
 FORWARD(Terminate, (fmi2Component c), (inst->inner))
-FORWARD(Reset, (fmi2Component c), (inst->inner))
-FORWARD(GetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]),
-        (inst->inner, vr, nvr, value))
 FORWARD(GetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]),
         (inst->inner, vr, nvr, value))
 FORWARD(GetBoolean, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]),
         (inst->inner, vr, nvr, value))
 FORWARD(GetString, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]),
-        (inst->inner, vr, nvr, value))
-FORWARD(SetReal, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]),
         (inst->inner, vr, nvr, value))
 FORWARD(SetInteger, (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]),
         (inst->inner, vr, nvr, value))
@@ -1109,3 +1260,35 @@ FORWARD(GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *value
 FORWARD(GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *value), (inst->inner, s, value))
 FORWARD(GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value), (inst->inner, s, value))
 FORWARD(GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *value), (inst->inner, s, value))
+
+/* the fast path where it can (fast_set_real), else pythonfmu's */
+EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[])
+{
+    Instance *inst = instance_of(c);
+    if (!inst) return fmi2Error;
+    adopt_thread();
+    if (inst->set_real && (nvr == 0 || (vr && value)) && fast_set_real(inst, vr, nvr, value)) return fmi2OK;
+    return P.SetReal ? P.SetReal(inst->inner, vr, nvr, value) : missing(inst, "fmi2SetReal");
+}
+
+EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    Instance *inst = instance_of(c);
+    if (!inst) return fmi2Error;
+    adopt_thread();
+    if (inst->get_real && (nvr == 0 || (vr && value)) && fast_get_real(inst, vr, nvr, value)) return fmi2OK;
+    return P.GetReal ? P.GetReal(inst->inner, vr, nvr, value) : missing(inst, "fmi2GetReal");
+}
+
+/* pythonfmu makes a new Python slave: the fast path follows it */
+EXPORT fmi2Status fmi2Reset(fmi2Component c)
+{
+    Instance *inst = instance_of(c);
+    if (!inst) return fmi2Error;
+    if (!P.Reset) return missing(inst, "fmi2Reset");
+    adopt_thread();
+    release_fast(inst);
+    fmi2Status status = P.Reset(inst->inner);
+    refresh_fast(inst);
+    return status;
+}
