@@ -87,8 +87,12 @@ LAWS = {entry.name: entry for entry in (
              nonlinearity="passivity controllers that switch on and off"),
     LawEntry("pd-damping", "ControllerPDDamping", "delayed position-position PD with damping injection",
              "controllers.pd_damping", local="Local", remote="Remote"),
+    LawEntry("mmt", "ControllerMMT", "model-mediated teleoperation: the slave estimates the environment (RLS), "
+             "the master renders the estimate; disturbance observers at both sites", "controllers.mmt",
+             local="Local", remote="Remote", nonlinearity="online estimation (recursive least squares)"),
 )}
 DELAY_ROBUST = ("wave", "tdpa", "pd-damping")   # the delay-robust two-site laws
+MODEL_MEDIATED = ("mmt",)                        # two-site laws that send a model, not a force
 PAPER = ("ndob", "occ", "dc", "mssmc")   # the paper's four, in its order
 
 

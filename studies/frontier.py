@@ -26,13 +26,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controllers.registry import DELAY_ROBUST, LAWS, PAPER  # noqa: E402
+from controllers.registry import DELAY_ROBUST, LAWS, MODEL_MEDIATED, PAPER  # noqa: E402
 from studies.figures import LAW_MARKERS, publish  # noqa: E402
 from studies.sweep import ENERGY_TOLERANCE, Point, read_points, run_sweep  # noqa: E402
 from studies.transparency import JND  # noqa: E402
 
 CASES = (1, 2)
-CONTROLLERS = PAPER + DELAY_ROBUST
+CONTROLLERS = PAPER + DELAY_ROBUST + MODEL_MEDIATED
 DELAYS = (0.0, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3, 100e-3, 200e-3, 500e-3, 1.0)
 RANDOM_DELAY = 0.1
 # 10 ms jitter (FIFO) and Gilbert-Elliott loss: long-run 5 % (bad state 1/20 of the time, bursts of
@@ -72,7 +72,7 @@ def run_frontier(out: Path, workers=None, scheduler=None, progress=True, docs: P
     absolute = absolute_stabilities(out, table, cases, controllers, delays, workers, progress)
     figures = [frontier_plot(table, cases, controllers, delays, out / "frontier.png", jnd)]
     for case in cases:
-        figures.append(time_plots(case, [c for c in controllers if c in DELAY_ROBUST] or list(controllers)[:3],
+        figures.append(time_plots(case, [c for c in controllers if c in DELAY_ROBUST + MODEL_MEDIATED] or list(controllers)[:3],
                                   out / f"time_case{case}_{int(TIME_PLOT_DELAY * 1e3)}ms"))
     text = markdown(table, cases, controllers, delays, random, figures, len(wanted), jnd, absolute)
     publish(text, "DELAY.md", figures, out, docs)

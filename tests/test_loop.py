@@ -23,7 +23,7 @@ from orchestrator.run import run_system
 from reference.loop import Loop, UnsupportedSystem, compile_structure, flatten, unflatten
 from studies.system import configure
 
-LAWS = ("ndob", "occ", "dc", "mssmc", "pf-pd", "wave", "tdpa", "pd-damping")
+LAWS = ("ndob", "occ", "dc", "mssmc", "pf-pd", "wave", "tdpa", "pd-damping", "mmt")
 SIGNALS = ("e_P", "e_F", "master.x", "slave.x", "operator.f", "environment.f")
 TOLERANCE = 1e-9
 
