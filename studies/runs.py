@@ -25,12 +25,12 @@ class Job:
     literal_slave_coriolis: bool = False
     t_end: float | None = None
     extra: dict = field(default_factory=dict)
+    files: bool = True            # write the run folder (results.csv, summary.json); else memory only
 
 
 def execute(job: Job, out: str) -> dict:
     """Worker: one co-simulation (and its reference). Returns plain data only."""
-    from orchestrator.results import read_results
-    from orchestrator.run import run_system
+    from orchestrator.run import Simulation
     from studies.system import case_constants, configure
 
     system = configure(case=job.case, controller=job.controller, step=job.step, sets=job.sets,
@@ -41,10 +41,14 @@ def execute(job: Job, out: str) -> dict:
         # controllers/ in sys.modules (fmus/fmisupport/bootstrap.py)
         from reference import continuous, models
         teleop, breakpoints = models.teleop(system), case_constants(job.case).breakpoints
-    folder = Path(out) / job.key
-    result = run_system(system, folder, progress=False, plot=False)
-    data = read_results(folder / "results.csv")
-    series = {name: data[name] for name in SERIES}
+    # the series from memory, decimated as results.csv is (whose %.17g text reads back to the
+    # same doubles): no file to write and read again when the run folder is not wanted
+    run = Simulation(system, Path(out) / job.key if job.files else None, progress=False, plot=False, keep=SERIES)
+    if run.refused is not None:
+        raise run.abandon()
+    run.advance(system.stop_time)
+    series = {name: values[::job.record_every] for name, values in run.series().items()}
+    result = run.finish()
     reply = {"job": job, "summary": result.summary, "status": result.status, "series": series}
     if wants_reference:
         reply["beta"] = teleop.beta

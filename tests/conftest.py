@@ -150,8 +150,10 @@ def paper_runs(shared_dir):
 
 def every_step(job):
     """A studies.runs.Job recorded at every step (the paper's main runs: tests/test_paper.py
-    judges them decimated, tests/test_cosim.py checks them at every step)."""
-    return replace(job, record_every=1)
+    judges them decimated, tests/test_cosim.py checks them at every step), its series kept in
+    memory (no results.csv of 100001 rows to write and read back: tests/test_results.py checks
+    the file)."""
+    return replace(job, record_every=1, files=False)
 
 
 @contextmanager

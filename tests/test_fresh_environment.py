@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import sys
 import venv
 
 import pytest
@@ -17,12 +18,13 @@ PINS = ("fmpy==0.3.32", "numpy==2.4.6")
 @pytest.fixture(scope="module")
 def bare_python(tmp_path_factory):
     env = tmp_path_factory.mktemp("bare-venv")
-    venv.create(env, with_pip=True)
+    # no pip of its own (ensurepip is most of the set-up's time): this project's pip installs into it
+    venv.create(env, with_pip=False)
     python = env / "bin" / "python"
-    proc = subprocess.run([str(python), "-m", "pip", "install", "--quiet", *PINS], capture_output=True, text=True,
-                          timeout=600)
+    pip = [sys.executable, "-m", "pip", "--python", str(python)]
+    proc = subprocess.run([*pip, "install", "--quiet", *PINS], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
-    listed = subprocess.run([str(python), "-m", "pip", "list", "--format=json"], capture_output=True, text=True)
+    listed = subprocess.run([*pip, "list", "--format=json"], capture_output=True, text=True)
     names = {p["name"].lower() for p in json.loads(listed.stdout)}
     assert not names & {"pythonfmu", "pythonfmu3", "scipy", "teleop-fmi"}
     return python

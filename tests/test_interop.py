@@ -593,15 +593,22 @@ def test_a_set_reaches_the_channel_inside_an_exported_ssp(exported, tmp_path):
 
 
 # -- teleop doctor -------------------------------------------------------------------------------
-def test_doctor_passes_here_and_tries_every_fmu():
-    proc = teleop("doctor", env=dict(os.environ, LD_LIBRARY_PATH=str(TBB_DIR)))
+@pytest.fixture
+def doctor_with_tbb(once):
+    """`teleop doctor` with libtbb on the library path (and nothing else there), run once per session."""
+    env = {k: v for k, v in os.environ.items() if k != "LD_LIBRARY_PATH"}
+    return once("teleop doctor, LD_LIBRARY_PATH=" + str(TBB_DIR), lambda: teleop("doctor", env=dict(env, LD_LIBRARY_PATH=str(TBB_DIR))))
+
+
+def test_doctor_passes_here_and_tries_every_fmu(doctor_with_tbb):
+    proc = doctor_with_tbb
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for name in FMU_NAMES:
         assert f"ok    FMU {name}.fmu: loads and steps" in proc.stdout, proc.stdout
     assert "ok    ecos (ecospy)" in proc.stdout and "result: ready" in proc.stdout
 
 
-def test_doctor_gives_the_command_that_puts_libtbb_on_the_library_path():
+def test_doctor_gives_the_command_that_puts_libtbb_on_the_library_path(doctor_with_tbb):
     env = {k: v for k, v in os.environ.items() if k != "LD_LIBRARY_PATH"}
     proc = teleop("doctor", env=env)
     assert proc.returncode == 0                            # ecos is optional
@@ -610,8 +617,7 @@ def test_doctor_gives_the_command_that_puts_libtbb_on_the_library_path():
     fix = proc.stdout.splitlines()[proc.stdout.splitlines().index(line) + 1]
     assert fix.strip() == f"fix: export LD_LIBRARY_PATH={TBB_DIR}${{LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}}"
     # and the fix works
-    fixed = teleop("doctor", env=dict(env, LD_LIBRARY_PATH=str(TBB_DIR)))
-    assert "ok    ecos (ecospy)" in fixed.stdout
+    assert "ok    ecos (ecospy)" in doctor_with_tbb.stdout
 
 
 def test_doctor_on_a_bare_interpreter_names_what_is_missing_and_how_to_install_it(tmp_path):

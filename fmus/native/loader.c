@@ -721,15 +721,16 @@ static int start_python(void *h, const char *lib, int *touched, Text *err)
                  "missing)", lib);
         return 0;
     }
-    char version[32], home[PATH_MAX];
-    major_minor(get_version(), version, sizeof version);
-    if (!choose_home(lib, version, home, sizeof home, err)) return 0;
     /* several copies of this loader (one per FMU) may start at once: a lock on the library file
-     * is one lock for all of them */
+     * is one lock for all of them.  Taken before Py_GetVersion, which fills a static buffer on
+     * its first call: read while another copy's initialisation writes it, it once gave no
+     * version at all (tests/test_native_hosts.py, five FMUs from five threads) */
     int fd = open(lib, O_RDONLY | O_CLOEXEC);
     if (fd >= 0) flock(fd, LOCK_EX);
-    int ok = 1;
-    if (!is_initialized()) {
+    char version[32], home[PATH_MAX];
+    major_minor(get_version(), version, sizeof version);
+    int ok = choose_home(lib, version, home, sizeof home, err);
+    if (ok && !is_initialized()) {
         /* sys.executable: the recorded one for the recorded home, else <home>/bin/pythonX.Y */
         char executable[PATH_MAX + 64] = "";
         if (strcmp(version, g_config.python_version) == 0 && strcmp(home, g_config.home) == 0 &&
