@@ -16,7 +16,10 @@ all: fmus
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet --no-compile -e '.[test]'
+	@# the bytecode of the installed packages on every core (pip compiles one file at a time:
+	@# 24 s of a fresh clone's set-up, 12 s like this on 2 cores)
+	$(BIN)/python -m compileall -q -j 0 $(VENV)/lib > /dev/null
 	touch $@
 
 install: $(STAMP)
