@@ -133,6 +133,7 @@ def frontier_plot(table, cases, controllers, delays, path: Path, jnd: float = JN
         k_ax.text(1.1e-3, -0.38, "x: unstable (or undecided)", fontsize=7, color="gray")
         m_ax.set_xscale("log")
         m_ax.set_yscale("log")
+        m_ax.set_ylim(bottom=5e-4)      # below the 1 g floor; also an axis when no point is stable
         m_ax.set_ylabel("|felt mass| [kg] (ideal 0; floor 1 g)")
         for ax in (k_ax, m_ax):
             ax.set_xlabel("round-trip delay 2T [s] (0 drawn at 1 ms)")

@@ -56,3 +56,12 @@ def test_a_failing_value_is_never_printed_as_its_bound():
     from studies.frontier import _below
     assert _below(0.99996, 1.0) == "1 - 4e-05" and _below(0.998, 1.0) == "0.998"
     assert _below(-4.23, 0.0) == "-4.23" and _below(-2e-19, 0.0) == "-2e-19"
+
+
+def test_the_figure_is_drawn_when_no_point_is_stable(tmp_path):
+    """Every point failed (a sweep whose workers died, say): the table still gets its figure."""
+    from studies.frontier import frontier_plot
+    failed = {"stable": "", "status": "failed"}
+    table = {(1, law, d, False, ex): failed for law in ("ndob", "mmt") for d in (0.0, 0.1) for ex in (False, True)}
+    path = frontier_plot(table, (1,), ("ndob", "mmt"), (0.0, 0.1), tmp_path / "frontier.png")
+    assert path.stat().st_size > 10_000
