@@ -253,6 +253,7 @@ def markdown(table, cases, controllers, delays, random, figures, n_points, jnd: 
     for ctrl in controllers:
         lines.append(f"| {ctrl} | " + " | ".join(_ms(perceptually_transparent_up_to(table, c, ctrl, delays, jnd))
                                                  for c in cases) + " |")
+    lines += [""] + picks(table, cases, controllers, delays, jnd)
     lines += [
         "",
         "Measures: **verdict (factor)**: stable / unstable / undecided with the contraction factor per forcing "
@@ -347,6 +348,31 @@ def _verdict_words(row) -> str:
     if "sustained oscillation" in reason:
         return f"{verdict}: a sustained oscillation"
     return verdict
+
+
+def picks(table, cases, controllers, delays, jnd: float = JND) -> list[str]:
+    """Which law for which delay, from the table: the perceptually transparent laws by their T*
+    (and what is felt there), then the laws stable at every delay that are felt otherwise."""
+    out = ["Which law for which delay (from the tables below):", ""]
+    for case in cases:
+        t_star = {c: perceptually_transparent_up_to(table, case, c, delays, jnd) for c in controllers}
+        parts = []
+        for ctrl in sorted((c for c in controllers if t_star[c] is not None), key=lambda c: -t_star[c]):
+            ex = table[(case, ctrl, t_star[ctrl], False, True)]
+            parts.append(f"up to {_ms(t_star[ctrl])} **{ctrl}** (felt K {_f(ex.get('felt_K_ratio')):.3g} of the "
+                         f"ideal, felt mass {abs(_f(ex.get('felt_m'))):.2g} kg at {_ms(t_star[ctrl])})")
+        robust = [c for c in controllers if t_star[c] is None or t_star[c] < delays[-1]
+                  if all(stable(table[(case, c, d, False, False)]) for d in delays)]
+        costs = [f"{c} (felt K {_f(table[(case, c, TIME_PLOT_DELAY, False, True)].get('felt_K_ratio')):.2g} of the "
+                 f"ideal at {_ms(TIME_PLOT_DELAY)})" for c in robust if TIME_PLOT_DELAY in delays]
+        text = "; ".join(parts) or "no law is perceptually transparent at any delay of the grid"
+        if costs:
+            text += "; stable at every delay but not felt as the environment: " + ", ".join(costs)
+        out.append(f"- Case {case}: {text}.")
+    if "mmt" in controllers:
+        out += ["", "mmt renders a spring-damper estimated at the slave: it needs an environment that model fits "
+                "and the operator's model (docs/LIMITS.md)."]
+    return out
 
 
 def findings(table, cases, controllers, delays, random) -> list[str]:

@@ -25,6 +25,10 @@ def test_a_small_frontier(tmp_path):
     assert float(ndob_0["perceptual_error"]) <= 0.15 < float(table[(1, "wave", 0.0, False, True)]["perceptual_error"])
     assert report["t_star"] == {(1, "ndob"): 0.0, (1, "wave"): None}
     assert "| ndob | 0 ms |" in text and "| wave | none |" in text
+    # which law for which delay: the transparent one with what is felt there, the robust one with its cost
+    assert (f"- Case 1: up to 0 ms **ndob** (felt K {float(ndob_0['felt_K_ratio']):.3g} of the ideal, felt mass "
+            f"{abs(float(ndob_0['felt_m'])):.2g} kg at 0 ms); stable at every delay but not felt as the environment: "
+            f"wave (felt K {float(ex['felt_K_ratio']):.2g} of the ideal at 100 ms).") in text
     # absolute stability where a law is linear: from the excited run and one excited at the environment
     for key in ((1, "ndob", 0.0), (1, "wave", 0.0), (1, "wave", 0.1)):
         verdict = report["absolute"][key]
