@@ -115,12 +115,6 @@ def advance_observer(obs: Observer, z: float, forcing: float, dt: float) -> floa
     return hold_advance((obs.L,), (z,), (forcing,), dt)[0]
 
 
-def passive(theta: tuple) -> tuple:
-    """The model the master renders: k, b clipped at 0 whatever the estimate (a passive model)."""
-    k, b, c = theta
-    return max(k, 0.0), max(b, 0.0), c
-
-
 def rls_update(theta: tuple, P: tuple, phi: tuple, target: float, est: Estimator) -> tuple[tuple, tuple]:
     """One step of recursive least squares with forgetting (the remote part's docstring); P is
     the 3 x 3 covariance, row by row."""
@@ -170,7 +164,8 @@ class Local(Part):
         jump = abs(beta * ((dk * x + db * xd) / a + dc))
         bound = self.rendering.df_rate * dt
         share = 1.0 if jump <= bound else bound / jump
-        return passive(tuple(t + share * d for t, d in zip(theta_r, (dk, db, dc))))
+        k, b, c = (t + share * d for t, d in zip(theta_r, (dk, db, dc)))
+        return max(k, 0.0), max(b, 0.0), c
 
     def _sample(self, z: float, theta_r: tuple, y: tuple):
         q_m, qd_m, f_h, f_rh_dot = y[:4]
@@ -189,7 +184,8 @@ class Local(Part):
         p = self.master
         xd = p.l * y[1]
         z = -self.observer.L * task_mass(p, y[0]) * xd          # w^(0) = 0
-        return self._sample(z, passive(tuple(y[4:7])), y)
+        k, b, c = y[4:7]
+        return self._sample(z, (max(k, 0.0), max(b, 0.0), c), y)
 
     def step(self, state, y, dt):
         z, forcing, theta_r = state
