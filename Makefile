@@ -9,7 +9,7 @@ OUT ?= out
 # bytecode caches would be bundled into the FMUs by the next build
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: all install fmus fmus3 run test bench docs clean
+.PHONY: all install fmus fmus3 run test fuzz bench docs clean
 
 all: fmus
 
@@ -42,6 +42,14 @@ run: fmus
 # session (tests/conftest.py: once, paper_runs, built_fmu)
 test: fmus fmus3
 	$(BIN)/python -m pytest -q -n auto --durations=15 tests
+
+# random FMI call sequences against every FMU of both builds, each in a child process: a crash,
+# a hang or an OK answer with non-finite outputs is a finding (tests/fmi_fuzz.py; make test runs
+# a few per FMU); the findings with the calls that led to them in $(OUT)/fuzz.json
+FUZZ_SEQUENCES ?= 200
+fuzz: fmus fmus3
+	@mkdir -p $(OUT)
+	$(BIN)/python -I tests/fmi_fuzz.py $(FMU_DIR)/*.fmu $(FMU3_DIR)/*.fmu --sequences $(FUZZ_SEQUENCES) --json $(OUT)/fuzz.json
 
 bench: fmus
 	$(BIN)/python -m benchmarks.run --out $(OUT)/bench

@@ -5,9 +5,9 @@ The FMUs: the plant side (one script each in fmus/: MasterPlant, SlavePlant, Ope
 Environment, Channel) and one per part of every law in the controller registry, whose scripts
 are generated here from controllers/registry.py (so a new law needs no script of its own).
 Each FMU bundles its script, pythonfmu (or pythonfmu3) and the project's pure packages
-(BUNDLE). The FMI 2.0 FMUs get the native loader (fmus/native: any FMI host can then load
-them, not only Python ones). An FMU is rebuilt when the hash of its script, the bundled
-sources, the loader or the tool versions changes.
+(BUNDLE). Every FMU gets the native loader (fmus/native: any FMI host can then load them, not
+only Python ones, and every call is checked against the FMI state machine). An FMU is rebuilt
+when the hash of its script, the bundled sources, the loader or the tool versions changes.
 
 FMI 3.0: the same models from the same scripts and adapters. Each FMI 3.0 script is the FMI
 2.0 one with its base class swapped (`fmi3_script`: Fmi2Slave -> pythonfmu3's Fmi3Slave), under
@@ -109,12 +109,12 @@ def _sources_hash(fmi: int = 2) -> str:
             digest.update(str(path.relative_to(ROOT)).encode())
             digest.update(path.read_bytes())
     digest.update(f"{TOOLS[fmi]}=={importlib.metadata.version(TOOLS[fmi])}".encode())
-    for path in [Path(__file__), *(sorted((ROOT / "fmus" / "native").glob("*.[cp]*")) if fmi == 2 else [])]:
+    for path in [Path(__file__), *sorted((ROOT / "fmus" / "native").glob("*.[cph]*"))]:
         digest.update(path.read_bytes())
     return digest.hexdigest()
 
 
-def _build(target: Target, out: Path, logs: Path, stamp: str, loader: bytes | None, facts: dict | None,
+def _build(target: Target, out: Path, logs: Path, stamp: str, loader: bytes, facts: dict,
            fmi: int = 2) -> tuple[str, str | None]:
     target.script.parent.mkdir(parents=True, exist_ok=True)
     if not target.script.exists() or target.script.read_text() != target.text:
@@ -129,11 +129,10 @@ def _build(target: Target, out: Path, logs: Path, stamp: str, loader: bytes | No
     fmu = out / f"{target.name}.fmu"
     if proc.returncode != 0 or not fmu.is_file():
         return target.name, f"{TOOLS[fmi]} build failed (exit {proc.returncode}):\n{proc.stdout}{proc.stderr}"
-    if fmi == 2:   # the native loader speaks FMI 2.0 only
-        try:
-            native.patch(fmu, loader, facts)
-        except native.InstallError as err:
-            return target.name, f"installing the native loader failed: {err}"
+    try:
+        native.patch(fmu, {fmi: loader}, facts)
+    except native.InstallError as err:
+        return target.name, f"installing the native loader failed: {err}"
     (out / f".{target.name}.stamp").write_text(stamp)
     return target.name, None
 
@@ -154,9 +153,7 @@ def build(out: Path, jobs: int | None = None, fmi: int = 2) -> list[str]:
         if not (fmu.is_file() and stamp_file.is_file() and stamp_file.read_text() == stamp):
             todo.append((target, stamp))
     failures = []
-    loader = facts = None
-    if todo and fmi == 2:
-        loader, facts = native.build_loader().read_bytes(), native.python_facts()
+    loader, facts = (native.build_loader(fmi).read_bytes(), native.python_facts()) if todo else (b"", {})
     with concurrent.futures.ThreadPoolExecutor(max_workers=jobs or os.cpu_count() or 1) as pool:
         futures = [pool.submit(_build, t, out, logs, stamp, loader, facts, fmi) for t, stamp in todo]
         for future in futures:

@@ -62,7 +62,7 @@ except Exception as err:
 ECOS_PROBE = "import ecospy; print(ecospy.EcosLib.version())"
 
 # the FMUs' loader (fmus/native): its record in each FMU, and the C host that tries it
-LOADER_CONFIG = "binaries/linux64/teleop-fmu-loader.cfg"
+LOADER_FOLDERS = ("linux64", "x86_64-linux")   # FMI 2.0, FMI 3.0
 LOADER_ID = b"TELEOP_FMU_LOADER"
 LOADER_VARIABLES = ("TELEOP_FMU_LIBPYTHON", "TELEOP_FMU_PYTHONHOME")
 PROBE_SOURCE = Path(__file__).resolve().parents[1] / "fmus" / "native" / "probe.c"
@@ -144,18 +144,20 @@ def _fmu(python: str, path: Path, cwd: str) -> Check:
 
 
 def _loader_record(path: Path) -> dict | None:
-    """The loader's record in the FMU (key=value lines), or None when the FMU has no loader."""
+    """The loader's record in the FMU (key=value lines; "folder": its binaries/ folder), or None
+    when the FMU has no loader."""
     try:
         with zipfile.ZipFile(path) as z:
             names = set(z.namelist())
-            if LOADER_CONFIG not in names:
+            folder = next((f for f in LOADER_FOLDERS if f"binaries/{f}/teleop-fmu-loader.cfg" in names), None)
+            if folder is None:
                 return None
-            record = dict(line.split("=", 1) for line in z.read(LOADER_CONFIG).decode().splitlines()
-                          if "=" in line and not line.startswith("#"))
-            main = f"binaries/linux64/{record.get('model_identifier', '')}.so"
+            config = z.read(f"binaries/{folder}/teleop-fmu-loader.cfg").decode()
+            record = dict(line.split("=", 1) for line in config.splitlines() if "=" in line and not line.startswith("#"))
+            main = f"binaries/{folder}/{record.get('model_identifier', '')}.so"
             if main not in names or LOADER_ID not in z.read(main):
                 return None
-            return record
+            return {**record, "folder": folder}
     except (OSError, zipfile.BadZipFile, UnicodeDecodeError, ValueError):
         return None
 
@@ -168,27 +170,11 @@ def _overrides() -> dict[str, str]:
     return {k: os.environ[k] for k in LOADER_VARIABLES if os.environ.get(k)}
 
 
-def _is_fmi3(path: Path) -> bool:
-    try:
-        with zipfile.ZipFile(path) as z:
-            head = z.read("modelDescription.xml")[:2000]
-    except (OSError, KeyError, zipfile.BadZipFile):
-        return False
-    return b'fmiVersion="3.' in head
-
-
 def _runtime(fmus: list[Path]) -> list[Check]:
     """What the FMUs need from this machine in a host that is not Python: the Python they were
     built with (its shared libpython and standard library), nothing else."""
-    fmi3 = sorted(p.name for p in fmus if _is_fmi3(p))
-    records = {p: _loader_record(p) for p in fmus if p.name not in fmi3}
+    records = {p: _loader_record(p) for p in fmus}
     checks = []
-    if fmi3:
-        checks.append(Check("FMI 3.0 FMUs in non-Python hosts", False,
-                            f"{', '.join(fmi3)}: FMI 3.0 builds have no native loader (it speaks FMI 2.0 only): "
-                            "they load into a process that already runs Python; another host must load libpython "
-                            "first (LD_PRELOAD) and set PYTHONHOME (docs/INTEROP.md, FMI 3.0 builds)",
-                            required=False))
     bare = sorted(p.name for p, r in records.items() if r is None)
     if bare:
         checks.append(Check("loader in the FMUs", False,
@@ -236,7 +222,7 @@ def _clean_host(fmus: list[Path], cwd: str) -> Check:
         why = "no C compiler (cc)" if not cc else f"{PROBE_SOURCE} is missing"
         return Check(name, False, f"not tried: {why}; the recorded Python is checked above", required=False,
                      fix="install a C compiler (e.g. apt-get install gcc)" if not cc else "")
-    probe = Path(cwd) / "fmi2_probe"
+    probe = Path(cwd) / "fmi_probe"
     try:
         proc = _run([cc, "-O1", "-o", str(probe), str(PROBE_SOURCE), "-ldl"], cwd=cwd)
     except (OSError, subprocess.TimeoutExpired) as err:
@@ -252,9 +238,10 @@ def _clean_host(fmus: list[Path], cwd: str) -> Check:
         try:
             with zipfile.ZipFile(path) as z:
                 z.extractall(folder)
-            binary = folder / "binaries" / "linux64" / f"{record['model_identifier']}.so"
-            run = _run([str(probe), str(binary), record.get("guid", ""), (folder / "resources").as_uri()],
-                       env=env, cwd=cwd)
+            binary = folder / "binaries" / record["folder"] / f"{record['model_identifier']}.so"
+            # FMI 2.0 names the resources by URI, FMI 3.0 by path (with the trailing separator)
+            resources = (folder / "resources").as_uri() if record["folder"] == "linux64" else f"{folder / 'resources'}/"
+            run = _run([str(probe), str(binary), record.get("guid", ""), resources], env=env, cwd=cwd)
         except (OSError, KeyError, zipfile.BadZipFile, subprocess.TimeoutExpired) as err:
             return path.name, f"{type(err).__name__}: {err}"
         if run.returncode == 0 and "ok: 5 steps" in run.stdout:

@@ -253,6 +253,8 @@ class FmuComponent:
         self._fmu = self._api.fmu
         self._start = dict(start)
         self._fatal = False        # an FMI call returned fatal
+        # initialised and no call failed since: FMI allows fmi2Terminate/fmi3Terminate only then
+        self._terminable = False
         real = self._api.real
         # all doubles: the master reads and writes the ctypes buffers themselves
         self._real_only_in = set(self._in) <= {real}
@@ -278,6 +280,8 @@ class FmuComponent:
     def _check(self, function: str, status: int) -> int:
         if status == FATAL:
             self._fatal = True
+        if status > DISCARD:
+            self._terminable = False
         if status > DISCARD or (status == DISCARD and not function.endswith("DoStep")):
             raise FmuCallError(self.name, function, self.time, status, self.log)
         return status
@@ -287,6 +291,7 @@ class FmuComponent:
             return self._check(function, getattr(self._fmu, function)(*args) or OK)
         except FMICallException as err:
             self._fatal = self._fatal or err.status == FATAL
+            self._terminable = self._terminable and err.status <= DISCARD
             raise FmuCallError(self.name, function, self.time, err.status, self.log) from None
         except FmuCallError:
             raise
@@ -335,6 +340,7 @@ class FmuComponent:
     def exit_initialization(self) -> None:
         self.push_inputs()
         self._call("exitInitializationMode")
+        self._terminable = True
         self.pull_outputs()
 
     def push_inputs(self) -> None:
@@ -421,9 +427,10 @@ class FmuComponent:
             self.log.append("[close] not terminated nor freed: the FMU returned Fatal")
         if self._instantiated:
             self._instantiated = False
-            try:
-                self._fmu.terminate()
-            except FMICallException as err:  # after a failed call terminate may fail too: keep it in the log
-                self.log.append(f"[close] {err}")
+            if self._terminable:
+                try:
+                    self._fmu.terminate()
+                except FMICallException as err:  # keep it in the log
+                    self.log.append(f"[close] {err}")
             self._fmu.freeInstance()
         release(Path(self._unzipdir), self._private_unzipdir)

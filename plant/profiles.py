@@ -15,20 +15,30 @@ Kinds (T = time, all angles in rad):
     chirp           s = offset + amplitude sin(phi(t)), linear sweep from omega to omega_end over
                     [0, duration] (phi' = omega + (omega_end - omega) t / duration), then holds
                     the final frequency
-    multisine       s = offset + amplitude / sqrt(count) * sum_k sin(w_k t + p_k), count
-                    log-spaced frequencies w_k from omega to omega_end (snapped to harmonics of
-                    2 pi / base_period when base_period > 0, for leakage-free DFTs), phases
+    multisine       s = offset + amplitude / sqrt(count) * sum_k sin(w_k t + p_k), count (at
+                    most MAX_COMPONENTS) log-spaced frequencies w_k from omega to omega_end
+                    (snapped to harmonics of 2 pi / base_period when base_period > 0, for
+                    leakage-free DFTs; at most MAX_HARMONIC), phases
                     p_k = -pi k (k + 1) / count (Schroeder's formula; it minimises the crest
                     factor only on a harmonic grid, not on these log-spaced frequencies)
-    table           piecewise-linear interpolation of (time, value) rows read from a CSV file;
+    table           piecewise-linear interpolation of (time, value) rows read from a CSV file
+                    (a regular file of at most MAX_TABLE_BYTES);
                     s' is the slope of the current segment; constant outside the table
 """
 from __future__ import annotations
 
 import csv
 import math
+import os
+import stat
 from dataclasses import dataclass, field, fields
 from typing import Callable
+
+# bounds on the work a parameter can ask for: every value of a multisine sums `count` sines,
+# and a table is read whole at initialisation
+MAX_COMPONENTS = 1000
+MAX_TABLE_BYTES = 16 * 2 ** 20
+MAX_HARMONIC = 10 ** 12   # harmonic numbers stay exact integers in a float
 
 PROFILE_KINDS = (
     "constant", "step", "sine", "raised_cosine", "piecewise_sine", "chirp", "multisine", "table",
@@ -126,10 +136,13 @@ def _build(spec: ProfileSpec) -> Profile:
         _require(spec.duration > 0, "duration", spec.duration, "a positive sweep duration")
         return _chirp(c, a, w, spec.omega_end, spec.duration)
     if kind == "multisine":
-        _require(isinstance(spec.count, int) and spec.count >= 1, "count", spec.count, "an integer >= 1")
+        _require(isinstance(spec.count, int) and 1 <= spec.count <= MAX_COMPONENTS, "count", spec.count,
+                 f"an integer from 1 to {MAX_COMPONENTS}")
         _require(w > 0 and spec.omega_end >= w, "omega", w, "0 < omega <= omega_end")
         _require(math.isfinite(spec.base_period) and spec.base_period >= 0, "base_period", spec.base_period,
                  "a period >= 0 s (0: no snapping)")
+        _require(spec.base_period * spec.omega_end / (2 * math.pi) <= MAX_HARMONIC, "omega_end", spec.omega_end,
+                 f"at most harmonic {MAX_HARMONIC} of 2 pi / base_period")
         return _multisine(c, a, multisine_frequencies(w, spec.omega_end, spec.count, spec.base_period))
     return _table(spec.table, c)
 
@@ -187,6 +200,11 @@ def read_table(path: str) -> tuple[list[float], list[float]]:
     """Rows (time, value) of a CSV file; a first row that is not numeric is a header."""
     _require(bool(path), "table", path, "the path of a CSV file with columns time, value")
     try:
+        info = os.stat(path)
+        # a device or a pipe (/dev/zero, a FIFO) would be read without end or block the open
+        _require(stat.S_ISREG(info.st_mode), "table", path, "a regular file (not a device, pipe or folder)")
+        _require(info.st_size <= MAX_TABLE_BYTES, "table", path,
+                 f"a file of at most {MAX_TABLE_BYTES // 2 ** 20} MiB (it has {info.st_size} bytes)")
         with open(path, newline="") as handle:
             rows = [row for row in csv.reader(handle) if row and not row[0].lstrip().startswith("#")]
     except OSError as err:

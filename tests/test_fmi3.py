@@ -188,7 +188,7 @@ def test_fmi3_fmu_refuses_a_start_time_it_cannot_honour(tmp_path):
         """))
     proc = orchestrator("run", system, "--out", tmp_path / "late", "--no-plot")
     assert proc.returncode != 0
-    assert "fmi3DoStep failed at t = 1 s with status error" in proc.stderr
+    assert "operator refused to start (enterInitializationMode): fmi3EnterInitializationMode: startTime = 1 s" in proc.stderr
     assert "the FMI 3.0 builds start at t = 0 only" in proc.stderr
 
 
@@ -410,14 +410,13 @@ def test_ecos_runs_exported_fmi3_systems_as_teleop_runs_the_fmi2_ones(name, tmp_
     assert worst <= 1e-9
 
 
-# -- a C host driving the FMI 3.0 C API (libpython preloaded: there is no native loader) ----------
+# -- a C host driving the FMI 3.0 C API in a clean environment (the native loader starts Python) ---
 @pytest.mark.parametrize("name,start", [("MasterPlant", {"tau": 3.0, "f_ext": 0.2}),
                                         ("ControllerNDOB", {"q_m": 0.01, "qd_m": 0.02, "q_s": 0.03, "qd_s": -0.01,
                                                             "f_h": 1.0, "f_e": 0.2, "f_rh_dot": 0.1})])
 def test_a_c_host_runs_the_fmi3_fmu_as_fmpy_does(name, start, tmp_path):
     import shutil
     import zipfile
-    from fmus.native.install import python_facts
     cc = shutil.which("cc") or shutil.which("gcc")
     assert cc, "no C compiler (cc)"
     host = tmp_path / "fmi3_host"
@@ -436,13 +435,7 @@ def test_a_c_host_runs_the_fmi3_fmu_as_fmpy_does(name, start, tmp_path):
     args = [str(host), str(binary), f"{folder / 'resources'}/", md.guid, "0.5", "0.001"]
     args += [a for k, value in start.items() for a in ("s", str(variables[k].valueReference), repr(value))]
     args += [a for v in outputs for a in ("r", str(v.valueReference))]
-    clean = {"PATH": "/usr/bin:/bin"}
-    bare = subprocess.run(args, env=clean, capture_output=True, text=True, timeout=120)
-    assert bare.returncode == 3 and "undefined symbol: _Py_NoneStruct" in bare.stderr   # pythonfmu3 needs a Python
-    facts = python_facts()
-    assert facts["libpython"], "this Python has no shared libpython"
-    proc = subprocess.run(args, env={**clean, "LD_PRELOAD": facts["libpython"], "PYTHONHOME": facts["home"]},
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(args, env={"PATH": "/usr/bin:/bin"}, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = [line.split(",") for line in proc.stdout.splitlines()]
     c = np.array([[float(x) for x in row] for row in rows[1:]])
@@ -465,7 +458,7 @@ def test_doctor_checks_the_fmi3_builds():
     assert proc.returncode == 0, proc.stdout
     for name in FMU3_NAMES:
         assert f"ok    FMU {name}.fmu: loads and steps in" in proc.stdout and "(x86_64-linux)" in proc.stdout
-    assert "warn  FMI 3.0 FMUs in non-Python hosts:" in proc.stdout
+    assert f"ok    FMUs in a non-Python host (clean environment): {len(FMU3_NAMES)} FMU(s) load and step" in proc.stdout
     assert "result: ready" in proc.stdout
 
 
@@ -492,18 +485,34 @@ def test_a_model_error_reads_as_for_the_fmi2_build(tmp_path):
     """An invalid parameter: exitInitializationMode fails, the FMU's own message in the error, the
     same text whichever FMI version (exit code 3, invalid system: nothing ran).
 
-    The FMI 3.0 run is made with Python's debug allocator (PYTHONMALLOC=debug), which turns a use
-    of freed memory into a crash: pythonfmu3 0.3.4 releases the model's Python objects when the
-    exception reaches it (PySlaveInstance::handle_py_exception -> cleanPyObject, the pointers
-    kept), so fmi3Terminate and fmi3FreeInstance afterwards would use and release them again
-    (exit code -11 here before the orchestrator stopped calling an FMU after fmi3Fatal)."""
+    Both runs are made with Python's debug allocator (PYTHONMALLOC=debug), which turns a use of
+    freed memory into a crash: pythonfmu 0.7 and pythonfmu3 0.3.4 release the model's Python
+    objects when an exception reaches them (cleanPyObject, the pointers kept), so the models
+    refuse by logging an error and the loader answers Error (exit code -11 here when the
+    exception reached pythonfmu3 and the orchestrator then terminated and freed the FMU)."""
     texts = {}
     for fmi, folder in ((2, FMU_DIR), (3, FMU3_DIR)):
-        env = dict(os.environ, PYTHONMALLOC="debug") if fmi == 3 else None
+        env = dict(os.environ, PYTHONMALLOC="debug")
         proc = teleop("run", "--case", 1, "--t-end", 0.1, "--fmu-dir", folder, "--set", "master.h_int=-1",
                       "--out", tmp_path / f"bad{fmi}", "--no-plot", check=False, env=env)
         assert proc.returncode == 3, (proc.returncode, proc.stderr)
         texts[fmi] = proc.stderr.replace(str(tmp_path / f"bad{fmi}"), "OUT")
     assert ("master refused to start (exitInitializationMode): invalid parameter: h_int = -1.0: expected a "
-            "positive internal step in s") in texts[3]
+            "finite internal step of at least 1e-09 s") in texts[3]
+    assert texts[3] == texts[2]
+
+
+def test_a_step_that_would_take_unbounded_work_is_refused_alike_in_both_versions(tmp_path):
+    """h_int = 1e-9 s is valid, but a 1 ms step would then take 1e6 internal steps: the plant
+    refuses the step (fmi2Error / fmi3Error, the count in the message) rather than work for
+    minutes; the run stops with its partial results."""
+    texts = {}
+    for fmi, folder in ((2, FMU_DIR), (3, FMU3_DIR)):
+        out = tmp_path / f"slow{fmi}"
+        proc = teleop("run", "--case", 1, "--t-end", 0.01, "--fmu-dir", folder, "--set", "master.h_int=1e-9",
+                      "--out", out, "--no-plot", check=False, env=dict(os.environ, PYTHONMALLOC="debug"))
+        assert proc.returncode == 1, (proc.returncode, proc.stderr)
+        texts[fmi] = proc.stderr.replace(str(out), "OUT").replace(f"fmi{fmi}DoStep", "DoStep")
+    assert ("master: doStep: communicationStepSize = 0.001 s takes 1000000 internal steps of h_int = 1e-09 s; "
+            "at most 100000 per doStep") in texts[2]
     assert texts[3] == texts[2]

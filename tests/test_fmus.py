@@ -124,7 +124,6 @@ def test_controller_fmu_matches_pure_law(run_fmu, law):
 @pytest.mark.parametrize("name,start,expected", [
     ("MasterPlant", {"m0": -1.0}, "m0 = -1.0: expected a finite number > 0"),
     ("SlavePlant", {"l": 0.0}, "l = 0.0: expected a finite number > 0"),
-    ("MasterPlant", {"g0": float("nan")}, "g0 = nan: expected a finite number"),
     ("MasterPlant", {"d_profile": "bogus"}, "d_profile = 'bogus': expected one of constant, step"),
     ("Operator", {"b": -5.0}, "b = -5.0: expected a finite number >= 0"),
     ("Environment", {"fr_profile": "table", "fr_table": "/nonexistent.csv"}, "fr_table = '/nonexistent.csv': cannot read"),
@@ -136,6 +135,18 @@ def test_bad_parameter_fails_initialization_naming_it(run_fmu, name, start, expe
     res = run_fmu(name, 0.01, 1e-3, start)
     assert res["error"] is not None and "fmi2ExitInitializationMode" in res["error"]
     assert any(expected in line for line in res["log"]), res["log"]
+
+
+@pytest.mark.parametrize("name,start", [("MasterPlant", {"g0": float("nan")}), ("Channel", {"delay": float("inf")}),
+                                        ("ControllerPDDampingLocal", {"alpha": float("inf")})])
+def test_a_non_finite_value_is_refused_when_it_is_set_naming_the_variable(run_fmu, name, start):
+    """No Real of these models has a meaning for NaN or infinity: fmi2SetReal refuses it
+    (fmus/native/loader.c) before the model sees it."""
+    res = run_fmu(name, 0.01, 1e-3, start)
+    (variable, value), = start.items()
+    assert res["error"] is not None and "fmi2SetReal" in res["error"]
+    assert any(f"fmi2SetReal: {variable} = {value}" in line and "expected a finite number" in line
+               for line in res["log"]), res["log"]
 
 
 def test_non_finite_state_discards_the_step_with_a_log_message(run_fmu):

@@ -611,7 +611,8 @@ def test_doctor_passes_here_and_tries_every_fmu(doctor_with_tbb):
 def test_doctor_gives_the_command_that_puts_libtbb_on_the_library_path(doctor_with_tbb):
     env = {k: v for k, v in os.environ.items() if k != "LD_LIBRARY_PATH"}
     proc = teleop("doctor", env=env)
-    assert proc.returncode == 0                            # ecos is optional
+    failed = [l for l in proc.stdout.splitlines() if l.startswith("  FAIL")]
+    assert proc.returncode == 0, "\n".join(failed) + proc.stderr     # ecos is optional
     line = next(l for l in proc.stdout.splitlines() if "ecos (ecospy)" in l)
     assert line.startswith("  warn") and "libtbb.so.12" in line
     fix = proc.stdout.splitlines()[proc.stdout.splitlines().index(line) + 1]

@@ -188,9 +188,12 @@ def test_the_c_host_runs_each_fmu_alone_as_fmpy_does(host, tmp_path, name):
     assert difference <= TOL
     moved = [k for k in c if k != "time" and (np.ptp(c[k]) > 0 or c[k][0] != float(fmu.variables[k].start))]
     assert moved, "every output stayed at its start value: the start values did not arrive"
-    assert f"state\tone\t" in proc.stdout and "\tequal" in proc.stdout      # get/serialise/deserialise/set
-    assert all(v == "OK" for v in statuses(proc).values()), proc.stdout
-    assert not [l for l in logs(proc) if l[1] in ("Error", "Fatal")], proc.stdout
+    # canGetAndSetFMUstate is false: every FMU state function refused, and the run goes on unchanged
+    state_calls = {k: v for k, v in statuses(proc).items() if "FMUstate" in k[1]}
+    assert len(state_calls) == 9 and set(state_calls.values()) == {"Error"}, proc.stdout
+    assert all(v == "OK" for k, v in statuses(proc).items() if k not in state_calls), proc.stdout
+    errors = [l for l in logs(proc) if l[1] in ("Error", "Fatal")]
+    assert errors and all("(canGetAndSetFMUstate = false)" in l[3] for l in errors), proc.stdout
 
 
 def test_two_instances_of_one_fmu_in_one_process(host, tmp_path):
@@ -385,8 +388,9 @@ def test_the_python_error_that_stops_a_model_reaches_the_c_hosts_logger(host, tm
 
 def test_the_loaders_own_set_and_get_behave_as_pythonfmus(tmp_path):
     """The loader calls the model's set_real/get_real itself (fmus/native/loader.c, fast path):
-    the values go in and come out, an unknown value reference is pythonfmu's Fatal with its
-    message, and after fmi2Reset (pythonfmu makes a new Python slave) the calls reach the new one."""
+    the values go in and come out, an unknown value reference is refused (Error, where pythonfmu
+    alone answers Fatal), and after fmi2Reset (pythonfmu makes a new Python slave) the calls
+    reach the new one."""
     proc = subprocess.run([sys.executable, "-I", str(HOSTS / "loader_fast_path.py"), str(fmu_path("MasterPlant"))],
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -394,9 +398,9 @@ def test_the_loaders_own_set_and_get_behave_as_pythonfmus(tmp_path):
     assert out["attribute_left"] is False                       # the loader took the slave
     assert out["set"] == 0 and out["get"] == [0, [2.0, -1.5, 0.25]]
     assert out["step"] == 0 and out["after_step"][0] == 0 and out["after_step"][1][0] > 0.25   # pushed by tau
-    assert out["unknown_set"] == out["unknown_get"] == 4         # as pythonfmu alone: Fatal, with its message
-    assert [m for _, m in out["unknown_log"]] == ["Fatal py exception encountered: [setReal] PyObject_CallMethod\n(987654,)",
-                                                 "Fatal py exception encountered: [getReal] PyObject_CallMethod\n(987654,)"]
+    assert out["unknown_set"] == out["unknown_get"] == 3         # Error: the instance stays usable
+    assert [m for _, m in out["unknown_log"]] == [
+        f"fmi2{call}: no variable has value reference 987654; the call had no effect" for call in ("SetReal", "GetReal")]
     assert out["reset"] == 0 and out["after_reset"] == [0, [-0.5, 0.0]]   # the new slave's start values
     assert out["set_after_reset"] == 0 and out["get_after_reset"] == [0, [3.0]]
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from plant.profiles import (PROFILE_KINDS, ProfileError, ProfileSpec, make_profile,
-                            multisine_frequencies)
+from plant.profiles import (MAX_COMPONENTS, MAX_TABLE_BYTES, PROFILE_KINDS, ProfileError, ProfileSpec,
+                            make_profile, multisine_frequencies)
 
 FD_H = 1e-6
 
@@ -318,3 +318,20 @@ def test_error_messages_carry_the_prefix(tmp_path):
     with pytest.raises(ProfileError) as err:
         make_profile(ProfileSpec("table", table=path), prefix="d_m_")
     assert str(err.value).startswith("d_m_table = ")
+
+
+def test_work_is_bounded_whatever_the_fields(tmp_path):
+    """A host may set any value: no profile makes a call cost unbounded time or memory."""
+    with pytest.raises(ProfileError, match=rf"^count = {MAX_COMPONENTS + 1}: expected an integer from 1 to "):
+        make_profile(ProfileSpec("multisine", omega=1.0, omega_end=2.0, count=MAX_COMPONENTS + 1))
+    with pytest.raises(ProfileError, match=r"^omega_end = 1e\+20: expected at most harmonic"):
+        make_profile(ProfileSpec("multisine", omega=1.0, omega_end=1e20, count=3, base_period=1.0))
+    with pytest.raises(ProfileError, match=r"^table = '/dev/zero': expected a regular file"):
+        make_profile(ProfileSpec("table", table="/dev/zero"))
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as handle:                   # sparse: the size is what is checked
+        handle.truncate(MAX_TABLE_BYTES + 1)
+    with pytest.raises(ProfileError, match=rf"^table = '{big}': expected a file of at most 16 MiB"):
+        make_profile(ProfileSpec("table", table=str(big)))
+    largest = make_profile(ProfileSpec("multisine", amplitude=1.0, omega=1.0, omega_end=2.0, count=MAX_COMPONENTS))
+    assert math.isfinite(largest.value(0.5)) and largest.value(0.5) != 0

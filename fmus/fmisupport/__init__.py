@@ -27,6 +27,11 @@ class ModelError(Exception):
     """Raised at initialization with a message that names the bad value and what is allowed."""
 
 
+class StepRefused(Exception):
+    """Raised by an adapter's do_step for a step it will not do (more work than its bound):
+    answered like a doStep in the wrong state, with the message, and the state unchanged."""
+
+
 def _field_default(f):
     if f.default is not MISSING:
         return f.default
@@ -156,6 +161,10 @@ class Adapter:
         return True
 
 
+# FMI 3.0: why a first step from another time than 0 is refused
+TIME_NOTE = {"3.0": " (the FMI 3.0 builds start at t = 0 only: pythonfmu3 0.3.4 does not pass "
+                    "fmi3EnterInitializationMode's startTime to the model)"}
+
 # FMI 3.0 only: the independent variable, registered after the model's variables
 TIME = Variable("time", "Real", "independent", "continuous", "simulation time (the independent variable)", "s")
 
@@ -177,7 +186,8 @@ def fmu_class(adapter_cls, **options):
             self.description = (cls.__doc__ or "").strip()
             self.adapter = adapter_cls(self, **options)
             self.initializing = False
-            self.stepped = False
+            self.phase = "instantiated"       # then "initialization", "step", "terminated" or "error"
+            self.clock = 0.0                  # where the next step must start
             if backend.version == "3.0":  # FMI 3.0 requires exactly one independent variable (FMI 2.0 none)
                 self.adapter.declare(TIME, self.adapter.start_time)
                 release_at_exit(kwargs.get("resources"), cls.__name__)
@@ -187,15 +197,42 @@ def fmu_class(adapter_cls, **options):
                 setattr(sys, NEW_SLAVE_ATTRIBUTE, weakref.ref(self))
 
         def enter_initialization_mode(self):
-            self.initializing = True
+            self.initializing, self.phase = True, "initialization"
 
         def exit_initialization_mode(self):
             self.initializing = False
-            self.adapter.exit_initialization()
+            try:
+                self.adapter.exit_initialization()
+            except ModelError:
+                # logged as an error, which the native loader answers with fmi2Error/fmi3Error; an
+                # exception would make pythonfmu release this slave's Python objects (Fatal)
+                self.phase = "error"
+                return
+            self.phase, self.clock = "step", self.adapter.start_time
+
+        def terminate(self):
+            self.phase = "terminated"
+
+        def refusal(self, current_time, step_size) -> str | None:
+            """Why this doStep cannot be done, or None. The loaders in front of both builds
+            refuse the same calls before they get here (fmus/native/loader.c, loader3.c); this
+            is the check for pythonfmu's and pythonfmu3's libraries used alone."""
+            if self.phase != "step":
+                return f"doStep: not allowed in the {self.phase} state (only after initialization, before terminate)"
+            if not (math.isfinite(step_size) and step_size > 0):
+                return f"doStep: communicationStepSize = {step_size!r} s: expected a positive, finite step"
+            if not math.isfinite(current_time) or abs(current_time - self.clock) > 1e-9 * max(1.0, abs(self.clock)):
+                return (f"doStep: currentCommunicationPoint = {current_time!r} s, but the FMU is at t = "
+                        f"{self.clock!r} s: each step starts where the last one ended (this FMU cannot skip or "
+                        "roll back time)" + TIME_NOTE.get(backend.version, ""))
+            return None
 
         def step(self, current_time, step_size):
+            """True (done), False (discarded) or the reason it was refused (str)."""
             try:
                 return self.adapter.do_step(current_time, step_size)
+            except StepRefused as err:
+                return str(err)
             except (ArithmeticError, ValueError) as err:  # e.g. cos(inf): the state left the finite numbers
                 self.adapter.log(f"{self.instance_name}: non-finite state in the step from t = {current_time:.9g} s "
                                  f"({err}); step discarded", "discard")
@@ -217,11 +254,22 @@ def fmu_class(adapter_cls, **options):
             for vr, value in zip(vrs, values):
                 setattr(self, names[vr], value)
 
+        def advance(self, current_time, step_size):
+            """do_step of both versions: the loader answers a refusal with Error (the message is an
+            error), so the model logs it and returns normally."""
+            outcome = refusal(self, current_time, step_size) or step(self, current_time, step_size)
+            if isinstance(outcome, str):
+                self.adapter.log(f"{self.instance_name}: {outcome}; the call had no effect", "error")
+                return False
+            if outcome:
+                self.clock = current_time + step_size
+            return outcome
+
         if backend.version == "2.0":
             def setup_experiment(self, start_time, stop_time, tolerance):
                 self.adapter.start_time = start_time
 
-            do_step = step
+            do_step = advance
         else:
             # pythonfmu3 0.3.4 calls neither setup_experiment nor anything else with the start time
             # of fmi3EnterInitializationMode (its fmi3EnterInitializationMode drops the arguments):
@@ -230,23 +278,15 @@ def fmu_class(adapter_cls, **options):
                 self.adapter.start_time = start_time
 
             def do_step(self, current_time, step_size):
-                if not self.stepped:
-                    self.stepped = True
-                    if current_time != self.adapter.start_time:
-                        self.adapter.log(
-                            f"{self.instance_name}: the first doStep is at t = {current_time!r} s, but the model "
-                            f"was initialized at t = {self.adapter.start_time!r} s: the FMI 3.0 builds start at "
-                            "t = 0 only (pythonfmu3 0.3.4 does not pass fmi3EnterInitializationMode's startTime "
-                            "to the model)", "error")
-                        return backend.tool.Fmi3StepResult(status=backend.status.error)
-                ok = step(self, current_time, step_size)
-                if ok:
-                    self.time = current_time + step_size
-                return ok
+                done = advance(self, current_time, step_size)
+                if done:
+                    self.time = self.clock
+                return done
 
         methods = {"__init__": __init__, "setup_experiment": setup_experiment,
                    "enter_initialization_mode": enter_initialization_mode,
-                   "exit_initialization_mode": exit_initialization_mode, "do_step": do_step, "to_xml": to_xml,
+                   "exit_initialization_mode": exit_initialization_mode, "terminate": terminate,
+                   "do_step": do_step, "to_xml": to_xml,
                    backend.real_getter: get_real, backend.real_setter: set_real}
         for name, method in methods.items():
             method.__name__ = name

@@ -3,11 +3,15 @@ from __future__ import annotations
 
 from math import isfinite
 
-from fmisupport import Adapter
+from fmisupport import Adapter, StepRefused
+from plant.integrate import substeps
 from plant.profiles import ProfileSpec, make_profile
 from plant.robot import RobotParams, advance
 
 CASE1_DISTURBANCE = ProfileSpec(profile="constant", offset=0.5)
+# the work one doStep may take: 1e5 RK4 steps are about half a second of CPU here
+MAX_SUBSTEPS = 100_000
+MIN_H_INT = 1e-9
 
 
 class PlantAdapter(Adapter):
@@ -33,8 +37,8 @@ class PlantAdapter(Adapter):
         s = self.slave
         self.model = self.read_record(RobotParams)
         self.disturbance = make_profile(self.read_record(ProfileSpec, "d_"), "d_").value
-        if not s.h_int > 0:
-            raise ValueError(f"h_int = {s.h_int!r}: expected a positive internal step in s")
+        if not MIN_H_INT <= s.h_int < float("inf"):
+            raise ValueError(f"h_int = {s.h_int!r}: expected a finite internal step of at least {MIN_H_INT} s")
         for name in ("q0", "qd0"):
             if not self.discard_if_not_finite(self.start_time, **{name: getattr(s, name)}):
                 raise ValueError(f"{name} = {getattr(s, name)!r}: expected a finite initial value")
@@ -48,6 +52,11 @@ class PlantAdapter(Adapter):
 
     def do_step(self, current_time, step_size):
         s = self.slave
+        # the product first: the exact count only near the bound
+        if step_size > MAX_SUBSTEPS * s.h_int and substeps(step_size, s.h_int) > MAX_SUBSTEPS:
+            raise StepRefused(f"doStep: communicationStepSize = {step_size!r} s takes {substeps(step_size, s.h_int)} "
+                              f"internal steps of h_int = {s.h_int!r} s; at most {MAX_SUBSTEPS} per doStep "
+                              "(a shorter communication step or a larger h_int)")
         q, qd = advance(self.model, self.disturbance, current_time, s.q, s.qd, s.tau, s.f_ext, step_size, s.h_int)
         end = current_time + step_size
         if not (isfinite(q) and isfinite(qd)):   # the message only when it is needed

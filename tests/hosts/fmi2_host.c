@@ -14,7 +14,8 @@
  *   record    NAME  VR  COLUMN                     a Real written to OUT.csv at every point
  *   getstring NAME  VR                             printed after initialisation
  *   state     NAME  STEP                           at that step: get, serialise, deserialise,
- *                                                    serialise again (must be equal), set, free
+ *                                                    serialise again (equal?), set, free, each
+ *                                                    status printed (an FMU may refuse them)
  *   unsupported NAME                               call the functions pythonfmu does not
  *                                                    implement and print their status
  *   reset     NAME                                 after the run: fmi2Reset, print the status

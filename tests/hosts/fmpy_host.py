@@ -1,5 +1,5 @@
 """The reference for fmi2_host.c: the same SPEC run through fmpy's FMU2Slave, the same calls in
-the same order (Jacobi exchange, start values after setupExperiment, the state round trip).
+the same order (Jacobi exchange, start values after setupExperiment, the state functions, refused).
 
 Usage: python -I fmpy_host.py SPEC OUT.csv (see fmi2_host.c for SPEC). Kept free of project
 imports: the FMUs bring their own code. fmpy builds the resource URI itself.
@@ -7,6 +7,7 @@ imports: the FMUs bring their own code. fmpy builds the resource URI itself.
 import sys
 from pathlib import Path
 
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
 
@@ -67,12 +68,13 @@ def main(spec_path, out_path):
         for (_, _, b, vb), value in zip(links, values):
             insts[b].setReal([vb], [value])
         for name, fmu in insts.items():
-            if states.get(name) == k:
-                state = fmu.getFMUstate()
-                copy = fmu.deSerializeFMUstate(fmu.serializeFMUstate(state))
-                fmu.setFMUstate(copy)
-                fmu.freeFMUstate(state)
-                fmu.freeFMUstate(copy)
+            if states.get(name) == k:   # refused (canGetAndSetFMUstate = false): the run goes on
+                try:
+                    fmu.getFMUstate()
+                except FMICallException:
+                    pass
+                else:
+                    raise SystemExit(f"{name}: fmi2GetFMUstate answered OK, but the FMU cannot save its state")
             fmu.doStep(currentCommunicationPoint=t, communicationStepSize=step)
     for fmu in insts.values():
         fmu.terminate()
