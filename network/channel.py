@@ -53,7 +53,8 @@ class ChannelParams:
     jitter: float = _param(0.0, "s", "largest extra delay: each packet is late by a further j, uniform in [0, jitter]")
     reorder: bool = _param(False, "", "true: packets may overtake each other; false: first in, first out")
     loss: float = _param(0.0, "1", "loss probability of each packet with loss_model = bernoulli, in [0, 1)")
-    loss_model: str = _param("bernoulli", "", "bernoulli or gilbert-elliott")
+    loss_model: str = field(default="bernoulli", metadata={"unit": "", "description": "loss model",
+                                                           "choices": ("LossModel", LOSS_MODELS)})
     ge_p_gb: float = _param(0.0, "1", "Gilbert-Elliott: probability per packet of going from the good to the bad state")
     ge_p_bg: float = _param(1.0, "1", "Gilbert-Elliott: probability per packet of going from the bad to the good state")
     ge_loss_good: float = _param(0.0, "1", "Gilbert-Elliott: loss probability in the good state")

@@ -30,7 +30,7 @@ import math
 from pathlib import Path
 
 from orchestrator.channels import channel_settings, insert_channels, packet_period_problems
-from orchestrator.fmu import describe, same_type
+from orchestrator.fmu import describe, names_listing, named_value, same_type
 from orchestrator.system import (COUPLINGS, DELAYS_VIA, SITES, Component, Connection, InvalidSystem, MetricsSpec,
                                  System, nearest, number, split_ref, tidy, whole_multiple)
 
@@ -411,6 +411,10 @@ def variable_problems(system: System) -> list[str]:
                 continue
             if v.causality not in ("parameter", "input"):
                 problems.append(f"components.{comp.name}.start.{name}: {_a(v.causality)} cannot be given a start value")
+            elif v.items:
+                if named_value(value, dict(v.items)) is None:
+                    problems.append(f"components.{comp.name}.start.{name} = {value!r}: expected one of "
+                                    f"{names_listing(v.items)} (the name or the value)")
             elif isinstance(value, bool) != (v.kind == "Boolean") or not isinstance(value, TYPES.get(v.kind, object)):
                 problems.append(f"components.{comp.name}.start.{name} = {value!r}: expected a {v.type} value")
         for name, v in described.get(comp.name, {}).items():

@@ -30,7 +30,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
-from orchestrator.unpack import model_description, release, unpacked
+from orchestrator.unpack import model_description, named_values, release, unpacked
 
 STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 OK, WARNING, DISCARD, FATAL = 0, 1, 2, 4
@@ -84,6 +84,7 @@ class VariableInfo:
     description: str
     fmi_version: str = "2.0"
     shape: tuple = ()   # FMI 3.0 arrays: their dimensions (not supported by the master)
+    items: tuple = ()   # the (name, value) pairs of an Integer with named values, or an Enumeration's
 
     @property
     def kind(self) -> str:
@@ -100,9 +101,33 @@ def fmi_version(path: Path) -> str:
 def describe(path: Path) -> dict[str, VariableInfo]:
     """The FMU's variables by name."""
     md = model_description(path)
+    named = named_values(path)
     return {v.name: VariableInfo(v.name, v.causality, v.variability, v.type, v.start,
-                                 v.unit or "", v.description or "", md.fmiVersion, tuple(v.shape or ()))
+                                 v.unit or "", v.description or "", md.fmiVersion, tuple(v.shape or ()),
+                                 tuple(value_names(v, named).items()))
             for v in md.modelVariables}
+
+
+def value_names(variable, named: dict[str, dict[str, int]]) -> dict[str, int]:
+    """The names of a variable's values (fmpy's model variable): an Enumeration's items, or an
+    Integer's named values (`orchestrator.unpack.named_values`); {} for any other."""
+    if variable.type == "Enumeration":
+        return {item.name: int(item.value) for item in getattr(variable.declaredType, "items", None) or []}
+    return named.get(variable.name, {})
+
+
+def named_value(value, names: dict[str, int]) -> int | None:
+    """The value of a variable with named values, given by name or as the value itself; None if
+    neither (a system file names it: `d_profile = "step"`; SSP files and fmpy give the number)."""
+    if isinstance(value, str):
+        return names.get(value)
+    if isinstance(value, int) and not isinstance(value, bool) and (not names or value in names.values()):
+        return value
+    return None
+
+
+def names_listing(names) -> str:
+    return ", ".join(f"{name!r} ({value})" for name, value in dict(names).items())
 
 
 class StringTable:
@@ -330,6 +355,9 @@ class FmuComponent:
             master = kind_of(kind)
             if master == "Real":
                 self._call(setter, [v.valueReference], [float(value)])
+            elif master == "Integer" and isinstance(value, str):   # a named value (checked by validate)
+                names = value_names(v, named_values(self.path))
+                self._call(setter, [v.valueReference], [named_value(value, names)])
             elif master == "Integer":
                 self._call(setter, [v.valueReference], [int(value)])
             elif master == "Boolean":

@@ -13,19 +13,29 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.fmu import FmuComponent, describe, kind_of
+from orchestrator.fmu import FmuComponent, describe, names_listing, named_value, kind_of
 from orchestrator.scenario import literal
 from orchestrator.system import InvalidSystem, nearest, whole_multiple
 
-ACCEPTS = {"Real": "a number", "Integer": "a whole number", "Enumeration": "a whole number",
-           "Boolean": "true or false", "String": "a text"}
+ACCEPTS = {"Real": "a number", "Integer": "a whole number", "Boolean": "true or false", "String": "a text"}
 
 
-def typed_value(value, type_name: str):
-    """`value` as the FMI type, or None if it is not one."""
+def accepts(variable) -> str:
+    if variable.items:
+        return f"one of {names_listing(variable.items)}"
+    return ACCEPTS.get(variable.kind, variable.kind)
+
+
+def typed_value(value, variable):
+    """`value` as the variable's FMI type (one with named values by name or value), or None if
+    it is not one."""
+    type_name = variable.kind
+    if variable.items:
+        whole = int(value) if isinstance(value, float) and value.is_integer() else value
+        return named_value(whole, dict(variable.items))
     if type_name == "Real":
         return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
-    if type_name in ("Integer", "Enumeration"):
+    if type_name == "Integer":
         if isinstance(value, bool):
             return None
         if isinstance(value, int) or (isinstance(value, float) and value.is_integer()):
@@ -58,9 +68,9 @@ def parse_inputs(items: list[str], variables: dict) -> dict:
             else:
                 signals[name] = (data[:, 0], data[:, 1])
         else:
-            value = typed_value(literal(text), v.kind)
+            value = typed_value(literal(text), v)
             if value is None:
-                problems.append(f"--input {name}={text!r}: expected {ACCEPTS.get(v.kind, v.kind)} ({v.type}) or an "
+                problems.append(f"--input {name}={text!r}: expected {accepts(v)} ({v.type}) or an "
                                 "existing CSV file")
             else:
                 signals[name] = value
@@ -88,7 +98,7 @@ def _series(signal, variable, times: np.ndarray):
         return np.interp(times, t, v).tolist()
     index = np.clip(np.searchsorted(t, times + 1e-12, side="right") - 1, 0, len(t) - 1)
     values = v[index]
-    return [typed_value(float(x), variable.kind) if variable.kind != "Real" else float(x) for x in values]
+    return [typed_value(float(x), variable) if variable.kind != "Real" else float(x) for x in values]
 
 
 def simulate_one(path: Path, inputs: list[str], params: list[str], t_end: float, step: float, out: Path) -> Path:
@@ -103,9 +113,9 @@ def simulate_one(path: Path, inputs: list[str], params: list[str], t_end: float,
             problems.append(f"--param {item!r}: expected NAME=VALUE with NAME a parameter of {path.name}"
                             f"{nearest(name, settable, 'parameters')}")
             continue
-        value = typed_value(literal(text), v.kind)
+        value = typed_value(literal(text), v)
         if value is None:
-            problems.append(f"--param {item!r}: expected {ACCEPTS.get(v.kind, v.kind)} ({v.type})")
+            problems.append(f"--param {item!r}: expected {accepts(v)} ({v.type})")
         else:
             start[name] = value
     n = whole_multiple(t_end, step) if step > 0 else None

@@ -37,7 +37,7 @@ from xml.etree import ElementTree as ET
 
 from orchestrator import jsonio
 from orchestrator.checks import check_variables
-from orchestrator.fmu import describe
+from orchestrator.fmu import describe, named_value
 from orchestrator.scenario import merge, system_data
 from orchestrator.system import InvalidSystem, System, whole_multiple
 
@@ -73,6 +73,12 @@ def is_ssp(path: Path) -> bool:
 
 
 # -- export --------------------------------------------------------------------------------------
+def _number(variable, value):
+    """A start value of a variable with named values as its number (an ssv:Integer: what fmpy,
+    libcosim and ecos set); any other as it is."""
+    return named_value(value, dict(variable.items)) if variable.items else value
+
+
 def _text(value, kind: str) -> str:
     if kind == "Real":
         return repr(float(value))
@@ -154,7 +160,7 @@ def system_to_ssd(system: System, sources: dict[str, str]) -> ET.Element:
                 continue   # an unconnected input keeps its start value: a connector would let an importer zero it
             conn = ET.SubElement(connectors, _q("ssd:Connector"), {"name": v.name, "kind": kind})
             ET.SubElement(conn, _q(f"ssc:{SSV_TYPES[v.type]}"))
-        values = [(k, SSV_TYPES[variables[k].type], v) for k, v in comp.start.items()]
+        values = [(k, SSV_TYPES[variables[k].type], _number(variables[k], v)) for k, v in comp.start.items()]
         if values:
             pb = ET.SubElement(ET.SubElement(el, _q("ssd:ParameterBindings")), _q("ssd:ParameterBinding"))
             _parameter_set(ET.SubElement(pb, _q("ssd:ParameterValues")), values)
@@ -181,7 +187,8 @@ def system_to_ssv(system: System) -> ET.Element:
     values = []
     for comp in system.components:
         variables = describe(comp.fmu)
-        values += [(f"{comp.name}.{k}", SSV_TYPES[variables[k].type], v) for k, v in comp.start.items()]
+        values += [(f"{comp.name}.{k}", SSV_TYPES[variables[k].type], _number(variables[k], v))
+                   for k, v in comp.start.items()]
     root = ET.Element(_q("ssv:ParameterSet"), {"version": "1.0", "name": PARAMETER_SET})
     params = ET.SubElement(root, _q("ssv:Parameters"))
     for name, kind, value in values:
@@ -306,11 +313,11 @@ def _parameter_values(pset: ET.Element, where: str, problems: list[str]) -> dict
                 if text not in ("true", "false", "1", "0"):
                     raise ValueError
                 values[name] = text in ("true", "1")
-            elif kind == "String":
+            elif kind in ("String", "Enumeration"):     # an Enumeration's value: its item's name
                 values[name] = text
             else:
-                problems.append(f"{where}: parameter {name!r} is of type {kind}: expected Real, Integer, Boolean "
-                                "or String")
+                problems.append(f"{where}: parameter {name!r} is of type {kind}: expected Real, Integer, Boolean, "
+                                "String or Enumeration")
         except (TypeError, ValueError):
             problems.append(f"{where}: parameter {name!r} = {text!r}: not a valid {kind} value")
     return values

@@ -1,7 +1,8 @@
 """An FMU's files and model description, read once per build and reused by every run.
 
 Use: `unpacked(path)` -> the folder holding the FMU's files; `model_description(path)` ->
-fmpy's reading of its modelDescription.xml.
+fmpy's reading of its modelDescription.xml; `named_values(path)` -> the names of the values of
+its Integers that have them (this project's annotation, which fmpy does not read).
 
 Unpacking an FMU and parsing its model description are a run's fixed cost, paid again by
 every run of a sweep: `unpacked` keeps one copy per FMU content (SHA-256) under the cache
@@ -24,6 +25,7 @@ import os
 import shutil
 import tempfile
 import zipfile
+import xml.etree.ElementTree as ET
 from functools import lru_cache
 from pathlib import Path
 
@@ -125,3 +127,29 @@ def model_description(path: Path):
     """fmpy's ModelDescription of the FMU (or of a modelDescription.xml), parsed once per file
     version; callers must not change it."""
     return _read(_stamp(Path(path)))
+
+
+CHOICES_TOOL = "org.teleop-fmi.choices"   # as fmus/fmisupport/fmi.py writes it
+
+
+@lru_cache(maxsize=256)
+def _named_values(stamp: tuple[str, int, int]) -> dict[str, dict[str, int]]:
+    path = Path(stamp[0])
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as z:
+            text = z.read("modelDescription.xml")
+    else:
+        text = path.read_bytes()
+    root = ET.fromstring(text)
+    out = {}
+    for holder in (*root.findall(f"VendorAnnotations/Tool[@name='{CHOICES_TOOL}']"),
+                   *root.findall(f"Annotations/Annotation[@type='{CHOICES_TOOL}']")):
+        for choices in holder.findall("Choices"):
+            out[choices.get("variable")] = {item.get("name"): int(item.get("value")) for item in choices}
+    return out
+
+
+def named_values(path: Path) -> dict[str, dict[str, int]]:
+    """variable -> {name: value} for the Integers whose values have names (a profile kind, a
+    loss model): what lets a system file say `d_profile = "step"`; {} for FMUs without them."""
+    return _named_values(_stamp(Path(path)))

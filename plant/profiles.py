@@ -53,7 +53,9 @@ def _meta(unit: str, description: str) -> dict:
 class ProfileSpec:
     """Flat description of a profile; field names become FMU parameter names after a prefix."""
 
-    profile: str = field(default="constant", metadata=_meta("", "profile kind: " + ", ".join(PROFILE_KINDS)))
+    # in an FMU an Integer: the kinds valued 1, 2, ... in the order of PROFILE_KINDS
+    profile: str = field(default="constant", metadata={**_meta("", "profile kind"),
+                                                       "choices": ("ProfileKind", PROFILE_KINDS)})
     # "signal": the unit of the profiled signal (N for a force, N.m for a torque), set by the user
     offset: float = field(default=0.0, metadata=_meta("signal", "constant offset, added to every profile kind"))
     amplitude: float = field(default=0.0, metadata=_meta("signal", "amplitude (step height for step)"))

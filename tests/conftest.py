@@ -22,11 +22,15 @@ from pathlib import Path
 import pytest
 
 from fmus.build import targets
+from plant.profiles import PROFILE_KINDS
 
 ROOT = Path(__file__).resolve().parent.parent
 FMU_DIR = ROOT / "build" / "fmus"
 # every FMU `make fmus` builds: the plant side and one per part of each law in the registry
 FMU_NAMES = tuple(t.name for t in targets(ROOT / "build" / "fmu_scripts"))
+# the value of each profile kind in the FMUs' Enumeration ProfileKind: hosts such as fmpy and the C
+# host set the number (teleop's system files name the kind)
+PROFILE = {name: value for value, name in enumerate(PROFILE_KINDS, 1)}
 HARNESS = Path(__file__).with_name("fmu_harness.py")
 
 

@@ -73,7 +73,9 @@ def test_unstable_delay_is_reported_as_diverged_not_as_a_crash(tmp_path):
     (["--controller", "wave", "--set", "controller.b=0"], "controller refused to start (exitInitializationMode): "
                                                           "invalid parameter: b = 0.0: expected a finite number > 0"),
     (["--controller", "tdpa", "--set", "controller.reserve=-1"], "invalid parameter: reserve = -1.0"),
-    (["--set", "master.d_profile=bogus"], "invalid parameter: d_profile = 'bogus': expected one of constant, step"),
+    (["--set", "master.d_profile=bogus"], "components.master.start.d_profile = 'bogus': expected one of 'constant' "
+                                          "(1), 'step' (2), 'sine' (3)"),
+    (["--set", "master.d_profile=9"], "components.master.start.d_profile = 9: expected one of 'constant' (1)"),
 ])
 def test_invalid_systems_exit_3_with_a_message(args, needle, tmp_path):
     proc = teleop("run", "--case", 1, *args, "--out", tmp_path / "x")

@@ -30,9 +30,9 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from conftest import FMU_DIR, FMU_NAMES, HARNESS, ROOT
+from conftest import FMU_DIR, FMU_NAMES, HARNESS, PROFILE, ROOT
 from fmus.build import targets
-from orchestrator.fmu import fmi_version
+from orchestrator.fmu import describe, fmi_version
 from orchestrator.results import read_results
 from studies.system import configure
 
@@ -124,11 +124,11 @@ def test_fmi3_unit_definitions_carry_si_base_units():
 
 # -- each FMU alone: fmpy.simulate_fmu, FMI 3.0 against FMI 2.0 ------------------------------------
 CASE2_PLANT = {"m0": 10.0, "m1": 2.0, "c_q": -20.0, "c_qd": -40.0, "g0": 4.0, "g1": 1.5, "q0": 0.05, "qd0": -0.1,
-               "d_profile": "piecewise_sine", "d_offset": 0.0, "d_amplitude": 5.0, "d_omega": np.pi, "d_t1": 0.2,
+               "d_profile": PROFILE["piecewise_sine"], "d_offset": 0.0, "d_amplitude": 5.0, "d_omega": np.pi, "d_t1": 0.2,
                "d_t2": 0.6}
 START = {   # non-default start values where they change what the FMU computes (every FMI type)
     "MasterPlant": CASE2_PLANT, "SlavePlant": CASE2_PLANT,
-    "Operator": {"k": 5000.0, "fr_profile": "raised_cosine", "fr_offset": 0.0, "fr_amplitude": 50.0,
+    "Operator": {"k": 5000.0, "fr_profile": PROFILE["raised_cosine"], "fr_offset": 0.0, "fr_amplitude": 50.0,
                  "fr_omega": np.pi},
     "Environment": {"b": 50.0, "k": 2000.0, "x0": 0.002},
     "Channel": {"delay": 0.003, "jitter": 0.002, "loss": 0.1, "seed": 11, "stream": "forward", "reorder": True,
@@ -278,7 +278,7 @@ def test_the_orchestrator_cli_on_fmi3_fmus(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.splitlines()[0].endswith("(FMI 3.0)")
     kinds = {line.split()[0]: line.split()[3] for line in proc.stdout.splitlines()[2:]}
-    assert kinds["packets_sent"] == "Int32" and kinds["loss_model"] == "String" and kinds["delay"] == "Float64"
+    assert kinds["packets_sent"] == "Int32" and kinds["loss_model"] == "Int32" and kinds["delay"] == "Float64"
     assert kinds["time"] == "Float64"
 
 
@@ -516,3 +516,16 @@ def test_a_step_that_would_take_unbounded_work_is_refused_alike_in_both_versions
     assert ("master: doStep: communicationStepSize = 0.001 s takes 1000000 internal steps of h_int = 1e-09 s; "
             "at most 100000 per doStep") in texts[2]
     assert texts[3] == texts[2]
+
+
+@pytest.mark.parametrize("name,variable,names", [
+    ("MasterPlant", "d_profile", PROFILE), ("Environment", "fr_profile", PROFILE),
+    ("Channel", "loss_model", {"bernoulli": 1, "gilbert-elliott": 2})])
+def test_a_choice_is_an_integer_with_its_names_in_the_description_and_the_annotation(name, variable, names):
+    """Integers every importer sets (not Strings, not Enumerations: docs/INTEROP.md); teleop reads
+    the names from the annotation, a person from the description; the same in both builds."""
+    for path, kind in ((FMU_DIR / f"{name}.fmu", "Integer"), (fmu3_path(name), "Int32")):
+        v = describe(path)[variable]
+        assert (v.type, v.causality, v.variability) == (kind, "parameter", "fixed")
+        assert dict(v.items) == names and int(v.start) == 1
+        assert v.description.endswith(": " + ", ".join(f"{value} ({n})" for n, value in names.items()))

@@ -13,7 +13,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
-from conftest import FMU_NAMES, fmu_path
+from conftest import FMU_NAMES, PROFILE, fmu_path
 from controllers import sampled
 from controllers.common import Measurements, TeleopModel
 from controllers.laws import make_law
@@ -54,7 +54,7 @@ def test_every_variable_has_a_description_and_reals_a_unit(name):
 def test_plant_fmu_matches_pure_model(run_fmu):
     # Case II slave with a nonlinear inertia and gravity on top, so every term is exercised
     start = {"m0": 10.0, "m1": 2.0, "c_q": -20.0, "c_qd": -40.0, "g0": 4.0, "g1": 1.5, "l": 0.5,
-             "q0": 0.05, "qd0": -0.1, "d_profile": "piecewise_sine", "d_offset": 0.0, "d_amplitude": 5.0,
+             "q0": 0.05, "qd0": -0.1, "d_profile": PROFILE["piecewise_sine"], "d_offset": 0.0, "d_amplitude": 5.0,
              "d_omega": math.pi, "d_t1": 0.5, "d_t2": 1.5, "h_int": 1e-4}
     tau = 3.0 + 2.0 * np.sin(3.0 * TIMES)
     f_ext = 0.5 * np.cos(2.0 * TIMES)
@@ -76,7 +76,7 @@ def test_plant_fmu_matches_pure_model(run_fmu):
 
 @pytest.mark.parametrize("name,defaults", [("Operator", (200.0, 100.0, 0.0)), ("Environment", (200.0, 100.0, 0.01))])
 def test_contact_fmu_matches_pure_model(run_fmu, name, defaults):
-    start = {"b": 500.0, "k": 20000.0, "x0": 0.002, "fr_profile": "raised_cosine", "fr_offset": 0.0,
+    start = {"b": 500.0, "k": 20000.0, "x0": 0.002, "fr_profile": PROFILE["raised_cosine"], "fr_offset": 0.0,
              "fr_amplitude": 50.0, "fr_omega": math.pi}
     x = 0.01 * np.sin(5.0 * TIMES)
     xd = 0.05 * np.cos(5.0 * TIMES)
@@ -124,9 +124,10 @@ def test_controller_fmu_matches_pure_law(run_fmu, law):
 @pytest.mark.parametrize("name,start,expected", [
     ("MasterPlant", {"m0": -1.0}, "m0 = -1.0: expected a finite number > 0"),
     ("SlavePlant", {"l": 0.0}, "l = 0.0: expected a finite number > 0"),
-    ("MasterPlant", {"d_profile": "bogus"}, "d_profile = 'bogus': expected one of constant, step"),
+    ("MasterPlant", {"d_profile": 9}, "d_profile = 9: expected one of 1 (constant), 2 (step)"),
+    ("Channel", {"loss_model": 0}, "loss_model = 0: expected one of 1 (bernoulli), 2 (gilbert-elliott)"),
     ("Operator", {"b": -5.0}, "b = -5.0: expected a finite number >= 0"),
-    ("Environment", {"fr_profile": "table", "fr_table": "/nonexistent.csv"}, "fr_table = '/nonexistent.csv': cannot read"),
+    ("Environment", {"fr_profile": PROFILE["table"], "fr_table": "/nonexistent.csv"}, "fr_table = '/nonexistent.csv': cannot read"),
     ("ControllerNDOB", {"l1": 0.0}, "l1 = 0.0: expected a finite number > 0"),
     ("ControllerOCC", {"master_m0": -5.0}, "m0 = -5.0: expected a finite number > 0"),
     ("ControllerMSSMC", {"b_h": 0.0}, "b_h = 0.0: expected a finite number > 0"),

@@ -31,6 +31,7 @@ from fmpy import read_model_description
 from fmpy.ssp.ssd import read_ssd, read_ssv
 
 from conftest import FMU_DIR, FMU_NAMES, ROOT, fmu_path
+from orchestrator.fmu import describe
 from orchestrator.results import read_results
 from studies.system import configure
 from orchestrator.ssp import PARAMETER_SET
@@ -115,8 +116,9 @@ def foreign(tool, ssp, step, stop, tmp, **extra):
     return json.loads(result_file.read_text())
 
 
-def errors(result, ref, step):
-    """(relative max error of e_P, of e_F) of a foreign result against our results, matched by time."""
+def errors(result, ref, step, after=0.0):
+    """(relative max error of e_P, of e_F) of a foreign result against our results, matched by time
+    (from t = `after` on; relative to the largest values of the whole run)."""
     assert result["error"] is None, result.get("traceback", result["error"])
     k = np.rint(np.asarray(result["time"]) / step).astype(int)
     keep = k < len(ref["time"])
@@ -128,7 +130,8 @@ def errors(result, ref, step):
         mine = sum(c * np.asarray(result[v])[keep] for v, c in terms.items())
         scale = np.max(np.abs(ref[name][k]))
         assert scale > 0
-        out.append(float(np.max(np.abs(mine - ref[name][k])) / scale))
+        late = ref["time"][k] >= after
+        out.append(float(np.max(np.abs(mine - ref[name][k])[late]) / scale))
     return out
 
 
@@ -170,7 +173,8 @@ def test_export_passes_fmpy_validation_and_holds_the_whole_system(exported, name
         assert kind == {"Enumeration": "Integer"}.get(types[key], types[key])
         parsed = {"Real": float, "Integer": int, "String": str,
                   "Boolean": lambda s: s == "true"}[kind](text_value)
-        assert parsed == value, key
+        names = dict(describe(system.component(key[0]).fmu)[key[1]].items)   # a profile kind: its number
+        assert parsed == names.get(value, value), key
     if name == "case2_delayed":
         assert {c.name: c.start["delay"] for c in system.components if c.name.startswith("channel")} == \
             {"channel_fwd": 2e-3, "channel_bwd": 3e-3}
@@ -304,15 +308,20 @@ def env_beta() -> float:
     return signal_terms()[1]["environment.f"]
 
 
-@pytest.mark.xfail(strict=True, reason="fmpy 0.3.32 simulate_ssp cannot set String parameters ('Unsupported type: "
-                                       "String'): Case II needs d_profile = piecewise_sine, fr_profile = raised_cosine")
 def test_fmpy_simulate_ssp_runs_case2(exported, reference, tmp_path):
+    """Case II's profile kinds are Integers with named values, so fmpy's SSP runner applies them
+    (it applies no String parameter: "Unsupported type: String"). As in Case I, fmpy starts the
+    connections at 0: the runs differ in the first steps, then agree to round-off."""
     drop, keep = fmpy_drop_list(exported["case2"])
-    assert keep, "Case II sets String parameters to non-default values"
+    assert keep == [], "no String or Boolean parameter off its default"
     result = foreign("fmpy", exported["case2"], 1e-3, 5.0, tmp_path, drop=drop)
-    assert result["error"] is None, result["error"]          # fails: "Exception: Unsupported type: String"
-    e_p, e_f = errors(result, reference["case2"], 1e-3)
-    assert e_p <= TOL and e_f <= TOL
+    assert result["error"] is None, result["error"]
+    whole = errors(result, reference["case2"], 1e-3)
+    settled = errors(result, reference["case2"], 1e-3, after=2.0)
+    print(f"fmpy {result['version']} case2: e_P, e_F {whole[0]:.2e}, {whole[1]:.2e} over 5 s; "
+          f"{settled[0]:.2e}, {settled[1]:.2e} after 2 s")
+    assert whole[1] > 1e-3                      # the zero start is seen ...
+    assert max(settled) <= TOL, settled         # ... and forgotten
 
 
 def test_the_fmus_need_no_numpy(exported, reference, tmp_path):
@@ -433,7 +442,7 @@ HAND_SSD = f"""<?xml version="1.0" encoding="UTF-8"?>
         <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
           <ssv:ParameterSet version="1.0" name="mine"><ssv:Parameters>
             <ssv:Parameter name="k"><ssv:Real value="400"/></ssv:Parameter>
-            <ssv:Parameter name="fr_profile"><ssv:String value="sine"/></ssv:Parameter>
+            <ssv:Parameter name="fr_profile"><ssv:Integer value="3"/></ssv:Parameter>
             <ssv:Parameter name="fr_amplitude"><ssv:Real value="2.5"/></ssv:Parameter>
             <ssv:Parameter name="fr_omega"><ssv:Real value="6"/></ssv:Parameter>
           </ssv:Parameters></ssv:ParameterSet>

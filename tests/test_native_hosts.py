@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-from conftest import FMU_NAMES, ROOT, fmu_path
+from conftest import FMU_NAMES, PROFILE, ROOT, fmu_path
 from orchestrator.fmu import describe
 
 HOSTS = Path(__file__).with_name("hosts")
@@ -43,10 +43,10 @@ TBB_DIR = Path(sys.prefix) / "lib"          # where the tbb wheel puts libtbb.so
 # start values set by the C host and by fmpy alike (the inputs are held at these values)
 START = {
     "MasterPlant": {"m0": 4.0, "q0": 0.05, "d_offset": 0.3, "tau": 2.0, "f_ext": 1.0},
-    "SlavePlant": {"m0": 6.0, "qd0": 0.1, "d_profile": "sine", "d_amplitude": 0.2, "d_omega": 3.0,
+    "SlavePlant": {"m0": 6.0, "qd0": 0.1, "d_profile": PROFILE["sine"], "d_amplitude": 0.2, "d_omega": 3.0,
                    "d_count": 2, "tau": -1.0, "f_ext": 0.5},
-    "Operator": {"k": 150.0, "fr_profile": "sine", "fr_amplitude": 0.5, "fr_omega": 4.0, "x": 0.02, "xd": 0.1},
-    "Environment": {"x0": 0.0, "fr_profile": "step", "fr_offset": 0.2, "fr_amplitude": 0.4, "fr_t1": 0.3,
+    "Operator": {"k": 150.0, "fr_profile": PROFILE["sine"], "fr_amplitude": 0.5, "fr_omega": 4.0, "x": 0.02, "xd": 0.1},
+    "Environment": {"x0": 0.0, "fr_profile": PROFILE["step"], "fr_offset": 0.2, "fr_amplitude": 0.4, "fr_t1": 0.3,
                     "x": 0.01, "xd": -0.05},
     "ControllerNDOB": {"knows_f_r_dot": False, "k_F": 15.0, "q_m": 0.01, "qd_m": 0.02, "q_s": 0.03,
                        "qd_s": -0.01, "f_h": 1.0, "f_e": 0.2, "f_rh_dot": 0.1, "f_re_dot": 0.0},
@@ -59,7 +59,7 @@ START = {
     "ControllerPFPDLocal": {"b_m": 30.0, "q_m": 0.01, "qd_m": 0.02, "f_h": 1.0, "f_e_rx": 0.2},
     "ControllerPFPDRemote": {"q_s": 0.03, "qd_s": -0.01, "f_e": 0.2, "x_m_rx": 0.004, "xd_m_rx": 0.01},
 }
-KIND = {"Real": "real", "Integer": "integer", "Boolean": "boolean", "String": "string"}
+KIND = {"Real": "real", "Integer": "integer", "Enumeration": "integer", "Boolean": "boolean", "String": "string"}
 
 
 def inputs_held(name: str) -> dict:
@@ -198,20 +198,21 @@ def test_the_c_host_runs_each_fmu_alone_as_fmpy_does(host, tmp_path, name):
 
 def test_two_instances_of_one_fmu_in_one_process(host, tmp_path):
     fmu = Fmu(fmu_path("MasterPlant"), tmp_path)
-    starts = {"a": {"q0": 0.05, "tau": 2.0, "f_ext": 1.0}, "b": {"m0": 3.0, "q0": -0.02, "tau": -1.5}}
+    starts = {"a": {"q0": 0.05, "tau": 2.0, "f_ext": 1.0, "d_table": "unread.csv"},   # (profile constant)
+              "b": {"m0": 3.0, "q0": -0.02, "tau": -1.5}}
     both = Spec().fmu("m", fmu)
     for name in starts:
         both.instance(name, "m", fmu)
     for name, values in starts.items():
         both.start(name, fmu, values).record(name, fmu, prefix=f"{name}.")
-    both.add("getstring", "a", fmu.variables["d_profile"].valueReference).add("run", 0.0, 1.0, 0.001)
+    both.add("getstring", "a", fmu.variables["d_table"].valueReference).add("run", 0.0, 1.0, 0.001)
     proc = run_c(host, both.write(tmp_path / "both.txt"), tmp_path / "both.csv")
     run_fmpy(tmp_path / "both.txt", tmp_path / "both_fmpy.csv")
     together = read_csv(tmp_path / "both.csv")
     difference = max_difference(together, read_csv(tmp_path / "both_fmpy.csv"))
     print(f"two instances: max |C host - fmpy| = {difference:.3g}")
     assert difference <= TOL
-    assert f"string\ta\t{fmu.variables['d_profile'].valueReference}\tconstant" in proc.stdout
+    assert f"string\ta\t{fmu.variables['d_table'].valueReference}\tunread.csv" in proc.stdout
     for name, values in starts.items():         # each instance as if it were alone
         alone = (Spec().fmu("m", fmu).instance(name, "m", fmu).start(name, fmu, values)
                  .record(name, fmu, prefix=f"{name}.").add("run", 0.0, 1.0, 0.001).write(tmp_path / f"{name}.txt"))
@@ -288,9 +289,9 @@ def test_every_valid_form_of_the_resource_uri_works(host, tmp_path):
         spec.instance(f"i{i}", "o", fmu, uri=fmu.uri(form))
     spec.instance("raw", "o", fmu, uri=f"file://{fmu.resources}/")            # unescaped, trailing slash
     for i in range(len(forms)):
-        spec.start(f"i{i}", fmu, {"x": 0.02, "fr_profile": "sine", "fr_amplitude": 0.5, "fr_omega": 4.0}).record(f"i{i}", fmu,
+        spec.start(f"i{i}", fmu, {"x": 0.02, "fr_profile": PROFILE["sine"], "fr_amplitude": 0.5, "fr_omega": 4.0}).record(f"i{i}", fmu,
                                                                                                prefix=f"i{i}.")
-    spec.start("raw", fmu, {"x": 0.02, "fr_profile": "sine", "fr_amplitude": 0.5, "fr_omega": 4.0}).record("raw", fmu, prefix="raw.")
+    spec.start("raw", fmu, {"x": 0.02, "fr_profile": PROFILE["sine"], "fr_amplitude": 0.5, "fr_omega": 4.0}).record("raw", fmu, prefix="raw.")
     run_c(host, spec.add("run", 0.0, 0.5, 0.001).write(tmp_path / "spec.txt"), tmp_path / "out.csv")
     out = read_csv(tmp_path / "out.csv")
     assert " " in str(fmu.resources) and "%20" in fmu.uri("file:/")

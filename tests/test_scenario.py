@@ -450,7 +450,7 @@ def test_every_variable_problem_is_reported_together():
     start = data["components"]
     start["master"]["start"]["bogus_param"] = 1.0        # no such variable
     start["slave"]["start"]["q"] = 0.0                   # an output
-    start["operator"]["start"]["fr_profile"] = 1.0       # a String parameter
+    start["operator"]["start"]["fr_profile"] = 1.0       # a named value: its name or its whole number
     start["controller"]["start"]["knows_f_r_dot"] = 1    # a Boolean parameter (1 is not a bool)
     start["environment"]["start"]["k"] = True            # a Real parameter (a bool is not a Real)
     start["master"]["start"]["d_count"] = 1.5            # an Integer parameter
@@ -464,7 +464,7 @@ def test_every_variable_problem_is_reported_together():
     assert not any("operator.xd" in p for p in problems)
     assert input_warnings(system) == ["input operator.xd is not connected: it keeps its declared start value 0"]
     problem_with(problems, "components.slave.start.q", "cannot be given a start value")
-    problem_with(problems, "components.operator.start.fr_profile", "String")
+    problem_with(problems, "components.operator.start.fr_profile = 1.0: expected one of 'constant' (1)")
     problem_with(problems, "components.controller.start.knows_f_r_dot", "Boolean")
     problem_with(problems, "components.environment.start.k", "Real")
     # the controller's k_e is { same_as = "environment.k" }: it gets the same wrong value

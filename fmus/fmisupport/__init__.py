@@ -17,7 +17,7 @@ from dataclasses import MISSING, fields
 from xml.etree.ElementTree import Element
 
 from fmisupport.exit_guard import release_at_exit
-from fmisupport.fmi import Variable, backend_for
+from fmisupport.fmi import Choices, Variable, backend_for, choices_annotation
 
 # where a new FMI 2.0 slave names itself to the native loader (its FAST_ATTRIBUTE)
 NEW_SLAVE_ATTRIBUTE = "_teleop_fmu_new_slave"
@@ -47,6 +47,7 @@ class Adapter:
         self.backend = backend_for(type(slave))
         self.units: list[str] = []
         self.real_names: dict[int, str] = {}  # value reference -> attribute, for get/set of Reals
+        self.choices: dict[str, Choices] = {}  # the Integers with named values, by variable name
         self.start_time = 0.0
 
     # -- registration -------------------------------------------------------------------------
@@ -60,6 +61,8 @@ class Adapter:
         setattr(self.slave, var.name, float(value) if var.kind == "Real" else value)
         if var.kind == "Real":
             self._unit(var.unit)
+        if var.choices is not None:
+            self.choices[var.name] = var.choices
         variable = self.backend.make(var)
         self.slave.register_variable(variable)
         if var.kind == "Real":
@@ -72,13 +75,20 @@ class Adapter:
     def add_parameters(self, record_cls, prefix: str = "", defaults=None, describe: str = "",
                        signal_unit: str = "", skip: tuple[str, ...] = ()) -> None:
         """One FMI parameter per field of the dataclass `record_cls` (but those in `skip`),
-        named prefix + field; fields whose unit is "signal" get `signal_unit`."""
+        named prefix + field; fields whose unit is "signal" get `signal_unit`; a field with
+        `choices` in its metadata, (type name, names), is an Integer valued 1, 2, ... for those
+        names (the names in the description and in the annotation: fmisupport.fmi)."""
         for f in fields(record_cls):
             if f.name in skip:
                 continue
             name = prefix + f.name
             value = getattr(defaults, f.name) if defaults is not None else _field_default(f)
             description = (describe + f.metadata.get("description", "")).strip()
+            if "choices" in f.metadata:
+                choices = Choices(*f.metadata["choices"])
+                self.declare(Variable(name, "Integer", "parameter", "fixed", f"{description}: {choices.listing()}",
+                                      choices=choices), choices.value(value))
+                continue
             if isinstance(value, bool):
                 kind = "Boolean"
             elif isinstance(value, int) and f.type in ("int", int):
@@ -112,13 +122,28 @@ class Adapter:
 
     def read_record(self, record_cls, prefix: str = "", **nested):
         """The dataclass `record_cls` built from the current parameter values (validates them)."""
-        values = {f.name: getattr(self.slave, prefix + f.name) for f in fields(record_cls) if f.name not in nested}
+        values = {f.name: self._named(prefix + f.name) for f in fields(record_cls) if f.name not in nested}
         return record_cls(**values, **nested)
 
+    def _named(self, name: str):
+        """The parameter's value, one with choices as its name."""
+        value = getattr(self.slave, name)
+        if name not in self.choices:
+            return value
+        try:
+            return self.choices[name].name(value)
+        except ValueError as err:
+            raise ModelError(f"{name} = {value!r}: {err}") from None
+
     def describe(self, root: Element) -> Element:
-        """The model description with the units used by the variables."""
+        """The model description with the units the variables use and the named values."""
         if self.units:
             root.insert(1, self.backend.unit_definitions(self.units))  # schema order: after CoSimulation
+        if self.choices:
+            fmi3 = self.backend.version == "3.0"
+            annotation = choices_annotation(self.choices, fmi3)
+            # schema order: FMI 2.0's VendorAnnotations before ModelVariables, FMI 3.0's Annotations last
+            root.insert(len(root) if fmi3 else list(root).index(root.find("ModelVariables")), annotation)
         return root
 
     def log(self, message: str, status: str) -> None:

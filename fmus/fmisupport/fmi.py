@@ -15,6 +15,12 @@ Types (the declarations use the FMI 2.0 names):
     Boolean    Boolean    Boolean
     String     String     String
 
+A choice among names (a profile kind, a loss model) is an Integer with `choices`, valued 1, 2,
+... in their order: the names are in the variable's description and, for tools, in an annotation
+of the model description (`choices_annotation`). Not a String: fmpy's SSP runner, OMSimulator
+and CoFmuPy apply no String parameter. Not an Enumeration: ecos 0.7 skips Enumeration variables
+of both FMI versions ("of unsupported type"), every importer sets an Integer.
+
 Each backend imports its tool only when it is used: an FMI 2.0 FMU bundles pythonfmu, an
 FMI 3.0 FMU bundles pythonfmu3, never both.
 """
@@ -26,6 +32,7 @@ from xml.etree.ElementTree import Element, SubElement
 
 KINDS = ("Real", "Integer", "Boolean", "String")
 FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
+CHOICES_TOOL = "org.teleop-fmi.choices"   # the annotation's tool (FMI 2.0) or type (FMI 3.0)
 
 
 @dataclass(frozen=True)
@@ -38,6 +45,43 @@ class Variable:
     description: str = ""
     unit: str = ""            # Real only
     initial: str | None = None   # "exact" for outputs (with their start value)
+    choices: "Choices | None" = None   # Integer only: the named values
+
+
+@dataclass(frozen=True)
+class Choices:
+    """Named values of an Integer: 1, 2, ... in the order of `names`; `type_name` names the set."""
+    type_name: str
+    names: tuple[str, ...]
+
+    def value(self, name: str) -> int:
+        return self.names.index(name) + 1
+
+    def name(self, value) -> str:
+        """The item valued `value`; ValueError naming the allowed values otherwise."""
+        if isinstance(value, int) and 1 <= value <= len(self.names):
+            return self.names[value - 1]
+        raise ValueError(f"expected one of {self.listing()}")
+
+    def listing(self) -> str:
+        return ", ".join(f"{i} ({name})" for i, name in enumerate(self.names, 1))
+
+
+def choices_annotation(choices: dict[str, Choices], fmi3: bool) -> Element:
+    """The named values of every Integer with choices, as FMI 2.0's <VendorAnnotations> or
+    FMI 3.0's <Annotations>:
+        <Choices variable="d_profile" type="ProfileKind"><Item name="constant" value="1"/> ..."""
+    if fmi3:
+        root = Element("Annotations")
+        tool = SubElement(root, "Annotation", {"type": CHOICES_TOOL})
+    else:
+        root = Element("VendorAnnotations")
+        tool = SubElement(root, "Tool", {"name": CHOICES_TOOL})
+    for variable, c in choices.items():
+        node = SubElement(tool, "Choices", {"variable": variable, "type": c.type_name})
+        for i, name in enumerate(c.names, 1):
+            SubElement(node, "Item", {"name": name, "value": str(i)})
+    return root
 
 
 # -- units ----------------------------------------------------------------------------------------
