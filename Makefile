@@ -9,7 +9,7 @@ OUT ?= out
 # bytecode caches would be bundled into the FMUs by the next build
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: all install fmus fmus3 run test fuzz bench docs clean
+.PHONY: all install fmus fmus3 run test fuzz cofmupy bench docs clean
 
 all: fmus
 
@@ -41,7 +41,18 @@ run: fmus
 # in parallel, one worker per core (pytest-xdist); runs several tests need are computed once per
 # session (tests/conftest.py: once, paper_runs, built_fmu)
 test: fmus fmus3
-	$(BIN)/python -m pytest -q -n auto --durations=15 tests
+	$(BIN)/python -m pytest -q -n auto --durations=15 -m "not cofmupy" tests
+
+# CoFmuPy runs the exported Case II (tests/test_cofmupy.py); it pins fmpy and pythonfmu versions
+# of its own, so it gets an environment of its own
+COFMUPY_VENV := .venv-cofmupy
+$(COFMUPY_VENV)/.installed:
+	$(PYTHON) -m venv $(COFMUPY_VENV)
+	$(COFMUPY_VENV)/bin/pip install --quiet cofmupy==1.0.0
+	touch $@
+
+cofmupy: fmus fmus3 $(COFMUPY_VENV)/.installed
+	TELEOP_COFMUPY_PYTHON=$(COFMUPY_VENV)/bin/python $(BIN)/python -m pytest -q -s -m cofmupy tests/test_cofmupy.py
 
 # random FMI call sequences against every FMU of both builds, each in a child process: a crash,
 # a hang or an OK answer with non-finite outputs is a finding (tests/fmi_fuzz.py; make test runs
