@@ -31,6 +31,7 @@ from pathlib import Path
 
 from orchestrator.channels import channel_settings, insert_channels, packet_period_problems
 from orchestrator.fmu import describe, names_listing, named_value, same_type
+from orchestrator.unpack import model_description
 from orchestrator.system import (COUPLINGS, DELAYS_VIA, SITES, Component, Connection, InvalidSystem, MetricsSpec,
                                  System, nearest, number, split_ref, tidy, whole_multiple)
 
@@ -360,6 +361,87 @@ def input_warnings(system: System) -> list[str]:
                     and v.start is not None:
                 out.append(f"input {comp.name}.{name} is not connected: it keeps its declared start value {v.start}")
     return out
+
+
+def feedthrough(path: Path) -> dict[str, set[str] | None]:
+    """output -> the inputs it depends on at the same communication point, as the model
+    description's ModelStructure declares them; None where it declares nothing (FMI: then the
+    output may depend on every input)."""
+    md = model_description(path)
+    inputs = {v.name for v in md.modelVariables if v.causality == "input"}
+    out = {}
+    for unknown in md.outputs:
+        deps = unknown.dependencies
+        out[unknown.variable.name] = None if deps is None else {d.name for d in deps} & inputs
+    return out
+
+
+def algebraic_loops(system: System) -> list[str]:
+    """A warning per algebraic loop: connections that close a cycle through outputs that depend
+    directly on the inputs before them (declared, or undeclared), with how the master breaks it.
+    A co-simulation master without iteration always breaks such a loop with one step of delay:
+    valid, but the result then depends on the step."""
+    edges: dict[tuple, set[tuple]] = {}
+    loop_free = {c for c in system.connections if c.delay > 0 or c.channel is not None}
+    for comp in system.components:
+        if not comp.fmu.is_file():
+            continue
+        for output, inputs in feedthrough(comp.fmu).items():
+            for c in system.connections:
+                if c.target == comp.name and (inputs is None or c.input in inputs):
+                    edges.setdefault((comp.name, c.input), set()).add((comp.name, output))
+    for c in system.connections:
+        if c not in loop_free:
+            edges.setdefault((c.source, c.output), set()).add((c.target, c.input))
+    warnings = []
+    position = {name: i for i, name in enumerate(system.order)}
+    for group in _strongly_connected(edges):
+        inside = [c for c in system.connections if c not in loop_free and (c.source, c.output) in group
+                  and (c.target, c.input) in group]
+        if not inside:
+            continue
+        if system.coupling == "jacobi":
+            broken = "jacobi: every connection carries the previous step's output"
+        else:
+            late = [c.label for c in inside if position[c.source] >= position[c.target]]
+            broken = (f"gauss-seidel (order {' -> '.join(system.order)}): "
+                      f"{', '.join(late)} carr{'ies' if len(late) == 1 else 'y'} the previous step's output")
+        warnings.append(f"algebraic loop: {', '.join(c.label for c in inside)} (each output depends directly on "
+                        f"the input before it, as its model description declares or leaves undeclared); broken "
+                        f"with one step of delay, not iterated: {broken}")
+    return warnings
+
+
+def _strongly_connected(edges: dict[tuple, set[tuple]]) -> list[set[tuple]]:
+    """Tarjan's strongly connected components of more than one node."""
+    index, low, stack, on_stack, groups = {}, {}, [], set(), []
+    nodes = set(edges) | {n for targets in edges.values() for n in targets}
+
+    def visit(node):
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        on_stack.add(node)
+        for nxt in edges.get(node, ()):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in on_stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            group = set()
+            while True:
+                member = stack.pop()
+                on_stack.discard(member)
+                group.add(member)
+                if member == node:
+                    break
+            if len(group) > 1:
+                groups.append(group)
+
+    for node in sorted(nodes):
+        if node not in index:
+            visit(node)
+    return groups
 
 
 def variable_problems(system: System) -> list[str]:

@@ -97,9 +97,9 @@ def cmd_run(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from orchestrator.checks import input_warnings
+    from orchestrator.checks import algebraic_loops, input_warnings
     system = args.configure(args)   # raises InvalidSystem with every problem
-    for line in input_warnings(system):
+    for line in input_warnings(system) + algebraic_loops(system):
         print(f"{args.prog}: warning: {line}", file=sys.stderr)
     print(f"{system.source}: valid ({len(system.components)} components, {len(system.connections)} connections, "
           f"{system.coupling}, order {' -> '.join(system.order)})")

@@ -512,3 +512,47 @@ def test_a_non_numeric_divergence_limit_is_a_reported_problem():
     problems = invalid(build_system, data)
     problem_with(problems, "divergence.limit", "'big'")
     problem_with(problems, "system.coupling")
+
+
+def _gain_description(path: Path, dependencies: str | None) -> Path:
+    """A modelDescription.xml of y = f(u): the output's dependencies as given (None: undeclared)."""
+    declared = "" if dependencies is None else f' dependencies="{dependencies}"'
+    path.write_text(f'''<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="{path.stem}" guid="{{{path.stem}}}">
+  <CoSimulation modelIdentifier="{path.stem}"/>
+  <ModelVariables>
+    <ScalarVariable name="u" valueReference="0" causality="input" variability="continuous"><Real start="0"/></ScalarVariable>
+    <ScalarVariable name="y" valueReference="1" causality="output" variability="continuous" initial="exact"><Real start="0"/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure><Outputs><Unknown index="2"{declared}/></Outputs></ModelStructure>
+</fmiModelDescription>
+''')
+    return path
+
+
+@pytest.mark.parametrize("a_deps,b_deps,coupling,expected", [
+    ("1", "1", "gauss-seidel", "gauss-seidel (order a -> b): b.y -> a.u carries the previous step's output"),
+    ("1", None, "jacobi", "jacobi: every connection carries the previous step's output"),   # undeclared: all
+    ("1", "", "gauss-seidel", None),            # b's output does not depend on its input: no loop
+])
+def test_an_algebraic_loop_is_named_with_how_it_is_broken(tmp_path, a_deps, b_deps, coupling, expected):
+    from orchestrator.checks import algebraic_loops
+    data = {"system": {"step": 0.01, "stop_time": 0.1, "coupling": coupling, "order": ["a", "b"]},
+            "components": {"a": {"fmu": str(_gain_description(tmp_path / "A.xml", a_deps))},
+                           "b": {"fmu": str(_gain_description(tmp_path / "B.xml", b_deps))}},
+            "connections": [{"from": "a.y", "to": "b.u"}, {"from": "b.y", "to": "a.u"}]}
+    warnings = algebraic_loops(build_system(data))
+    if expected is None:
+        assert warnings == []
+    else:
+        assert warnings == [f"algebraic loop: a.y -> b.u, b.y -> a.u (each output depends directly on the input "
+                            f"before it, as its model description declares or leaves undeclared); broken with one "
+                            f"step of delay, not iterated: {expected}"]
+
+
+@pytest.mark.parametrize("case", [1, 2])
+def test_the_shipped_systems_have_no_algebraic_loop(case):
+    """Every output of the project's FMUs declares no dependency on an input (they change in
+    doStep only): the feedbacks through the robots are no algebraic loops."""
+    from orchestrator.checks import algebraic_loops
+    assert algebraic_loops(configure(case=case)) == []

@@ -136,7 +136,14 @@ class Adapter:
             raise ModelError(f"{name} = {value!r}: {err}") from None
 
     def describe(self, root: Element) -> Element:
-        """The model description with the units the variables use and the named values."""
+        """The model description with the units the variables use, the named values and the
+        outputs' dependencies."""
+        # No output depends on an input at the same communication point: outputs change in
+        # doStep only (in initialisation mode they follow the inputs, FMI's initial unknowns).
+        # Undeclared, an importer must assume every output depends on every input: every
+        # feedback of the system would look like an algebraic loop.
+        for output in (*root.iterfind("ModelStructure/Outputs/Unknown"), *root.iterfind("ModelStructure/Output")):
+            output.set("dependencies", "")
         if self.units:
             root.insert(1, self.backend.unit_definitions(self.units))  # schema order: after CoSimulation
         if self.choices:
