@@ -32,11 +32,11 @@ from pathlib import Path
 from orchestrator.channels import channel_settings, insert_channels, packet_period_problems
 from orchestrator.fmu import describe, names_listing, named_value, same_type
 from orchestrator.unpack import model_description
-from orchestrator.system import (COUPLINGS, DELAYS_VIA, SITES, Component, Connection, InvalidSystem, MetricsSpec,
-                                 System, nearest, number, split_ref, tidy, whole_multiple)
+from orchestrator.system import (COUPLINGS, DELAYS_VIA, SITES, Component, Connection, Event, InvalidSystem,
+                                 MetricsSpec, System, nearest, number, split_ref, tidy, whole_multiple)
 
 TABLES = ("system", "channel", "components", "connections", "signals", "record", "metrics", "divergence", "plot",
-          "labels", "summary")
+          "labels", "summary", "events")
 KEYS = {
     "system": ("step", "start_time", "stop_time", "coupling", "order", "fmu_dir", "description", "source",
                "horizon"),
@@ -46,6 +46,7 @@ KEYS = {
     "metrics": ("signals", "bands", "final_window", "windows"),
     "divergence": ("limit", "limits"),
     "plot": ("title", "signals"),
+    "event": ("time", "set", "value", "duration"),
 }
 NUMERIC = ("Real", "Integer", "Boolean", "Enumeration")   # VariableInfo.kind: FMI 2.0's names for both versions
 SUPPORTED = NUMERIC + ("String",)
@@ -105,6 +106,42 @@ def _coefficient(problems: list, where: str, coef, starts: dict) -> float:
             return 0.0
         return sign * number(problems, f"{where} = {coef!r}", starts[inst][var], 0.0)
     return number(problems, where, coef, 0.0)
+
+
+def _events(problems: list, raw, start_time: float, stop_time: float, step: float, instances: set) -> tuple:
+    """[[events]]: time (a communication point before the stop time), set = "instance.variable",
+    value, duration (optional, whole steps; none: for good). What the variable accepts is
+    checked against the FMU (variable_problems)."""
+    if not isinstance(raw, list):
+        problems.append(f"events = {raw!r}: expected an array of tables ([[events]])")
+        return ()
+    events = []
+    for i, item in enumerate(raw):
+        where = f"events[{i}]"
+        _unknown_keys(problems, where, item, KEYS["event"])
+        if not isinstance(item, dict):
+            continue
+        ref = split_ref(problems, f"{where}.set", item.get("set"))
+        time = number(problems, f"{where}.time", item.get("time"), start_time)
+        rounds = None if step <= 0 else whole_multiple(time - start_time, step)
+        if rounds is None or not start_time <= time < stop_time:
+            problems.append(f"{where}.time = {time!r}: expected a communication point t0 + k h in "
+                            f"[{start_time!r}, {stop_time!r}) (h = {step!r} s)")
+        duration = item.get("duration")
+        length = None
+        if duration is not None:
+            duration = number(problems, f"{where}.duration", duration, step, positive=True)
+            length = None if step <= 0 else whole_multiple(duration, step)
+            if duration > 0 and (length is None or length < 1):
+                problems.append(f"{where}.duration = {duration!r}: expected a whole number of steps of {step!r} s")
+        if "value" not in item:
+            problems.append(f"{where}: no value")
+        if ref is not None and ref[0] not in instances:
+            problems.append(f"{where}.set = {item.get('set')!r}: unknown instance '{ref[0]}'"
+                            f"{nearest(ref[0], instances, 'instances')}")
+        elif ref is not None and rounds is not None and "value" in item:
+            events.append(Event(ref[0], ref[1], item["value"], rounds, length, where))
+    return tuple(events)
 
 
 def build_system(data: dict, problems: list[str] | None = None, check=None) -> System:
@@ -304,6 +341,7 @@ def build_system(data: dict, problems: list[str] | None = None, check=None) -> S
             if name not in signals and name not in record:
                 problems.append(f"plot '{plot.get('title', '')}': '{name}' is neither a signal nor a recorded variable"
                                 f"{nearest(name, list(signals) + list(record), 'signals and recorded variables')}")
+    events = _events(problems, data.get("events", []), start_time, stop_time, step, {c.name for c in components})
     system = System(
         source=sysd.get("source", ""), description=sysd.get("description", ""),
         components=tuple(components), connections=tuple(connections), coupling=coupling, order=tuple(order),
@@ -312,6 +350,7 @@ def build_system(data: dict, problems: list[str] | None = None, check=None) -> S
         metrics=metrics, divergence_limit=limit, divergence_limits=limits,
         plots=tuple(data.get("plot", [])), labels=dict(data.get("labels", {})),
         delays_via=via, channel_fmus=inserted, horizon=horizon, notes=dict(data.get("summary", {})),
+        events=events,
     )
     if check is not None:
         problems += check(system)
@@ -444,6 +483,38 @@ def _strongly_connected(edges: dict[tuple, set[tuple]]) -> list[set[tuple]]:
     return groups
 
 
+def _value_problems(where: str, value, v) -> list[str]:
+    """[] if `value` fits the variable `v` (a VariableInfo), else the problem."""
+    if v.items:
+        if named_value(value, dict(v.items)) is None:
+            return [f"{where} = {value!r}: expected one of {names_listing(v.items)} (the name or the value)"]
+    elif isinstance(value, bool) != (v.kind == "Boolean") or not isinstance(value, TYPES.get(v.kind, object)):
+        return [f"{where} = {value!r}: expected a {v.type} value"]
+    return []
+
+
+def event_problems(system: System, described: dict[str, dict]) -> list[str]:
+    """Each event's variable against its FMU: an input (held at the value), or a tunable
+    parameter (FMI lets no other variable change during a run), and a value it takes."""
+    problems = []
+    for e in system.events:
+        variables = described.get(e.instance)
+        if variables is None:
+            continue
+        v = variables.get(e.variable)
+        where = f"{e.where}.set = '{e.instance}.{e.variable}'"
+        if v is None:
+            problems.append(f"{where}: {e.instance} has no variable '{e.variable}'"
+                            f"{nearest(e.variable, variables, 'variables')}")
+        elif not (v.causality == "input" or (v.causality == "parameter" and v.variability == "tunable")):
+            what = f"a {v.variability} parameter" if v.causality == "parameter" else _a(v.causality)
+            problems.append(f"{where}: {what} cannot change during a run (an event sets an input or a tunable "
+                            "parameter)")
+        else:
+            problems += _value_problems(f"{e.where}.value", e.value, v)
+    return problems
+
+
 def variable_problems(system: System) -> list[str]:
     """Checks against each FMU's model description: variables exist, causalities fit
     (outputs drive inputs), both ends of a connection have the same type (an FMI 3.0 Float64
@@ -493,12 +564,8 @@ def variable_problems(system: System) -> list[str]:
                 continue
             if v.causality not in ("parameter", "input"):
                 problems.append(f"components.{comp.name}.start.{name}: {_a(v.causality)} cannot be given a start value")
-            elif v.items:
-                if named_value(value, dict(v.items)) is None:
-                    problems.append(f"components.{comp.name}.start.{name} = {value!r}: expected one of "
-                                    f"{names_listing(v.items)} (the name or the value)")
-            elif isinstance(value, bool) != (v.kind == "Boolean") or not isinstance(value, TYPES.get(v.kind, object)):
-                problems.append(f"components.{comp.name}.start.{name} = {value!r}: expected a {v.type} value")
+            else:
+                problems += _value_problems(f"components.{comp.name}.start.{name}", value, v)
         for name, v in described.get(comp.name, {}).items():
             if v.causality == "input" and (comp.name, name) not in connected and name not in comp.start \
                     and v.start is None:
@@ -518,7 +585,7 @@ def variable_problems(system: System) -> list[str]:
         elif ref in numeric_only and v.kind not in NUMERIC:
             problems.append(f"{numeric_only[ref]}: {ref} is a {v.type}: only numeric outputs (Real, Integer, "
                             "Boolean) can be summed or bounded")
-    return problems
+    return problems + event_problems(system, described)
 
 
 def _unsupported(v) -> str:

@@ -27,7 +27,7 @@ class UsageError(Exception):
 
 # -- the options every system command has (the keywords of orchestrator.configure.apply_overrides)
 GENERIC = ("step", "t_end", "coupling", "delay", "delay_fwd", "delay_bwd", "fmu_dir", "sets", "windows",
-           "record_every", "channel_fmus", "channel")
+           "record_every", "channel_fmus", "channel", "events")
 
 
 def system_arguments(p: argparse.ArgumentParser, required: bool = True) -> None:
@@ -47,6 +47,9 @@ def system_arguments(p: argparse.ArgumentParser, required: bool = True) -> None:
     p.add_argument("--fmu-dir", help="folder of the FMUs (default: the system file's fmu_dir)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="INSTANCE.VAR=VALUE",
                    help="start value of a parameter or input, repeatable")
+    p.add_argument("--event", dest="events", action="append", default=[], metavar="TIME[+DURATION]:INSTANCE.VAR=VALUE",
+                   help="from TIME on (for DURATION, else for good) set a tunable parameter or hold an input at "
+                        "VALUE, repeatable: e.g. 5:environment.k=40000, 2+0.2:controller.f_e=0")
     p.add_argument("--record-every", type=int, metavar="N", help="write every N-th step to results.csv")
     p.add_argument("--window", dest="windows", action="append", default=[], metavar="T0:T1",
                    help="extra metrics window (T0, T1] in seconds, repeatable")

@@ -39,11 +39,34 @@ def parse_sets(items, data: dict, problems: list[str]) -> list[tuple[str, str, o
     return out
 
 
+def parse_events(items, problems: list[str]) -> list[dict]:
+    """"TIME[+DURATION]:instance.variable=value" items as [[events]] tables (the value a TOML
+    literal, a bare word a string); the tables are checked with the system's own."""
+    out = []
+    for item in items:
+        when, colon, change = item.partition(":")
+        time, plus, duration = when.partition("+")
+        ref, eq, text = change.partition("=")
+        try:
+            event = {"time": float(time), "set": ref, "value": literal(text)}
+            if plus:
+                event["duration"] = float(duration)
+        except ValueError:
+            event = None
+        if not (colon and eq and ref) or event is None:
+            problems.append(f"--event {item!r}: expected TIME[+DURATION]:INSTANCE.VARIABLE=VALUE, e.g. "
+                            "5:environment.k=40000 or 2+0.2:controller.f_e=0")
+        else:
+            out.append(event)
+    return out
+
+
 def apply_overrides(data: dict, problems: list[str], ssp: bool = False, step: float | None = None,
                     t_end: float | None = None, coupling: str | None = None, delay: float | None = None,
                     delay_fwd: float | None = None, delay_bwd: float | None = None, fmu_dir: str | None = None,
                     sets: tuple[str, ...] = (), windows: tuple[str, ...] = (), record_every: int | None = None,
-                    channel_fmus: bool = False, channel: tuple[str, ...] = (), horizon: float | None = None) -> dict:
+                    channel_fmus: bool = False, channel: tuple[str, ...] = (), horizon: float | None = None,
+                    events: tuple[str, ...] = ()) -> dict:
     """`data` with the overrides; problems are appended to `problems`."""
     source = data.get("system", {}).get("source", "")
     if ssp:
@@ -79,6 +102,9 @@ def apply_overrides(data: dict, problems: list[str], ssp: bool = False, step: fl
             data = set_dotted(data, f"channel.{key}", literal(text))
     for inst, var, value in parse_sets(sets, data, problems):
         data = set_dotted(data, f"components.{inst}.start.{var}", value)
+    added = parse_events(events, problems)
+    if added:
+        data = {**data, "events": list(data.get("events", [])) + added}
     if record_every is not None:
         data = set_dotted(data, "record.every", record_every)
     extra = []

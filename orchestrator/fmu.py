@@ -349,21 +349,35 @@ class FmuComponent:
 
     def _apply_start_values(self) -> None:
         for name, value in self._start.items():
-            v = self.variables[name]
-            kind = self._api.c_kind(v)
-            setter = self._api.setter_name(kind)
-            master = kind_of(kind)
-            if master == "Real":
-                self._call(setter, [v.valueReference], [float(value)])
-            elif master == "Integer" and isinstance(value, str):   # a named value (checked by validate)
-                names = value_names(v, named_values(self.path))
-                self._call(setter, [v.valueReference], [named_value(value, names)])
-            elif master == "Integer":
-                self._call(setter, [v.valueReference], [int(value)])
-            elif master == "Boolean":
-                self._call(setter, [v.valueReference], [bool(value)])
-            else:
-                self._call(setter, [v.valueReference], [str(value)])
+            self.set_value(name, value)
+
+    def set_value(self, name: str, value) -> None:
+        """One variable set now: a start value, or during the run a tunable parameter or an
+        input that no connection drives (the checks say which may be set when)."""
+        v = self.variables[name]
+        kind = self._api.c_kind(v)
+        setter = self._api.setter_name(kind)
+        master = kind_of(kind)
+        if master == "Real":
+            self._call(setter, [v.valueReference], [float(value)])
+        elif master == "Integer" and isinstance(value, str):   # a named value (checked by validate)
+            names = value_names(v, named_values(self.path))
+            self._call(setter, [v.valueReference], [named_value(value, names)])
+        elif master == "Integer":
+            self._call(setter, [v.valueReference], [int(value)])
+        elif master == "Boolean":
+            self._call(setter, [v.valueReference], [bool(value)])
+        else:
+            self._call(setter, [v.valueReference], [str(value)])
+
+    def get_value(self, name: str):
+        """One variable's value now, as the FMU gives it."""
+        v = self.variables[name]
+        getter = "get" + self._api.setter_name(self._api.c_kind(v))[3:]
+        try:
+            return getattr(self._fmu, getter)([v.valueReference])[0]
+        except FMICallException as err:
+            raise FmuCallError(self.name, getter, self.time, err.status, self.log) from None
 
     def exit_initialization(self) -> None:
         self.push_inputs()

@@ -24,6 +24,12 @@ After its turn a component publishes into row k + 1 (new outputs if its step end
 Initialization runs in `order` for both couplings: each component's inputs are written from
 the outputs published so far, then it leaves initialization mode and publishes.
 
+Observers and manipulators (libcosim's two extension points): `run`'s observe(k, t_k, row)
+sees each completed round (recording, divergence and progress are observers, orchestrator/run.py);
+a manipulator of a component acts on it before each of its steps, after its inputs are gathered
+(`before_step(first)`, first: the round its step starts at): it may override an input or set a
+parameter (orchestrator/events.py: the system's timed events).
+
 A link with a network model (orchestrator/links.py) reads, in round k, the row its schedule
 names (`Link.rows[k]`: the newest packet arrived by then) instead of row k + f - lag.
 
@@ -50,6 +56,12 @@ class Component(Protocol):
     def exit_initialization(self) -> None: ...
     def exchange(self, time: float, step: float) -> bool: ...
     def close(self) -> None: ...
+
+
+class Manipulator(Protocol):
+    component: str                                  # the name of the component it acts on
+
+    def before_step(self, first: int) -> None: ...  # first: the round the component's step starts at
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,11 +100,13 @@ class _Plan:
         self.pending = np.zeros(len(comp.output_names))
         self.arrival = -1
         self.gather = self.exchange = self.outputs = None   # bound in initialize, after the setup
+        self.manipulators: list[Manipulator] = []
 
 
 class MasterAlgorithm:
     def __init__(self, components: Sequence[Component], links: Sequence[Link], rates: dict[str, int],
-                 coupling: str, step: float, start_time: float, horizon: int | None = None):
+                 coupling: str, step: float, start_time: float, horizon: int | None = None,
+                 manipulators: Sequence[Manipulator] = ()):
         if coupling not in ("jacobi", "gauss-seidel"):
             raise ValueError(f"coupling = {coupling!r}: expected 'jacobi' or 'gauss-seidel'")
         self.coupling, self.step, self.start_time = coupling, step, start_time
@@ -103,6 +117,11 @@ class MasterAlgorithm:
         for comp in self.components:
             self.plans.append(_Plan(comp, column, rates.get(comp.name, 1)))
             column += len(comp.output_names)
+        by_name = {p.comp.name: p for p in self.plans}
+        for m in manipulators:
+            if m.component not in by_name:
+                raise ValueError(f"a manipulator of {m.component!r}: no such component")
+            by_name[m.component].manipulators.append(m)
         self.width = column
         self.names = [f"{p.comp.name}.{o}" for p in self.plans for o in p.comp.output_names]
         index = {name: i for i, name in enumerate(self.names)}
@@ -183,6 +202,8 @@ class MasterAlgorithm:
             if (k + plan.phase) % plan.rate == 0:  # due this round
                 first = k + plan.phase - plan.rate if plan.phase else k
                 plan.gather(k)
+                for m in plan.manipulators:
+                    m.before_step(first)
                 if not plan.exchange(self.start_time + first * self.step, plan.rate * self.step):
                     return plan.comp.name
                 plan.arrival = first + plan.rate

@@ -22,6 +22,7 @@ import numpy as np
 from orchestrator import jsonio
 from orchestrator.checks import check_variables, recorded_variables
 from orchestrator.fmu import FmuCallError, FmuComponent, StringTable, describe, kind_of
+from orchestrator.events import manipulators
 from orchestrator.links import build_links
 from orchestrator.master import MasterAlgorithm
 from orchestrator.results import Recorder
@@ -69,7 +70,7 @@ def build_master(system: System, strings: StringTable | None = None) -> tuple[Ma
     rates = {c.name: c.steps for c in system.components}
     links, stats = build_links(system)
     master = MasterAlgorithm(components, links, rates, system.coupling, system.step, system.start_time,
-                             horizon=system.horizon_steps)
+                             horizon=system.horizon_steps, manipulators=manipulators(system.events, components))
     return master, stats
 
 

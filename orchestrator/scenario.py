@@ -18,7 +18,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from orchestrator.system import InvalidSystem, System
+from orchestrator.system import InvalidSystem, System, tidy
 
 
 def merge(base: dict, over: dict) -> dict:
@@ -116,6 +116,10 @@ def system_data(system: System) -> dict:
     }
     if system.horizon is not None:
         data["system"]["horizon"] = system.horizon
+    if system.events:
+        data["events"] = [{"time": tidy(system.start_time + e.start * system.step), "set": f"{e.instance}.{e.variable}",
+                           "value": e.value, **({} if e.rounds is None else {"duration": tidy(e.rounds * system.step)})}
+                          for e in system.events]
     divergence = {"limits": system.divergence_limits}
     if math.isfinite(system.divergence_limit):
         divergence["limit"] = system.divergence_limit

@@ -216,6 +216,9 @@ def export_ssp(system: System, out: Path) -> Path:
     """Write `system` as an SSP archive (`out` ending in .ssp) or as a folder; returns `out`.
     Raises InvalidSystem (every problem) for a system that does not fit its FMUs."""
     check_variables(system)
+    if system.events:
+        raise InvalidSystem([f"{e.where}: SSP 1.0 has no timed events (other tools would run the system without "
+                             "them); export the system without its events" for e in system.events])
     out = Path(out)
     files: dict[Path, str] = {}
     sources = {}

@@ -54,6 +54,25 @@ class Connection:
 
 
 @dataclass(frozen=True)
+class Event:
+    """From round `start` on (t = t0 + start h), `instance.variable` takes `value`: a tunable
+    parameter is set, an input is held at the value whatever its connection delivers; for
+    `rounds` rounds (then the parameter gets back its value, the input its connection) or, with
+    rounds None, for good."""
+    instance: str
+    variable: str
+    value: Any
+    start: int
+    rounds: int | None = None
+    where: str = ""                    # how the system data names it ("events[2]"), for messages
+
+    @property
+    def label(self) -> str:
+        return f"{self.instance}.{self.variable} = {self.value!r} from round {self.start}" + \
+            ("" if self.rounds is None else f" for {self.rounds} rounds")
+
+
+@dataclass(frozen=True)
 class MetricsSpec:
     signals: tuple[str, ...] = ()
     bands: dict[str, float] = field(default_factory=dict)
@@ -85,6 +104,7 @@ class System:
     channel_fmus: tuple[str, ...] = ()  # the Channel instances inserted for delays_via = "fmu"
     horizon: float | None = None       # the latest time a run may be continued to (None: stop_time)
     notes: dict[str, Any] = field(default_factory=dict)   # [summary]: fixed values for summary.json
+    events: tuple[Event, ...] = ()     # [[events]]: timed changes of parameters and inputs
 
     def component(self, name: str) -> Component:
         return next(c for c in self.components if c.name == name)

@@ -336,3 +336,48 @@ def test_an_input_without_a_link_is_named():
 def test_an_invalid_coupling_raises(coupling):
     with pytest.raises(ValueError, match="coupling"):
         MasterAlgorithm([Constant("c", 1.0)], [], {}, coupling, H, T0)
+
+
+# -- manipulators ---------------------------------------------------------------------------------
+class Override:
+    """Holds `component`'s first input at `value` for the steps starting in rounds [start, end)."""
+
+    def __init__(self, comp, start, end, value=-1.0):
+        self.comp, self.component, self.start, self.end, self.value = comp, comp.name, start, end, value
+        self.seen = []
+
+    def before_step(self, first):
+        self.seen.append(first)
+        if self.start <= first < self.end:
+            self.comp.inputs[0] = self.value
+
+
+@pytest.mark.parametrize("coupling", COUPLINGS)
+@pytest.mark.parametrize("rate", [1, 2])
+def test_a_manipulator_acts_before_each_step_of_its_component_after_its_inputs_are_gathered(coupling, rate):
+    src = Source("src", f, H)
+    sink = Sink("sink")
+    override = Override(sink, 4, 8)
+    master = MasterAlgorithm([src, sink], [Link("src", "y", "sink", "u")], {"sink": rate}, coupling, H, T0,
+                             manipulators=[override])
+    master.initialize(STOP)
+    master.run(12)
+    starts = [round((t - T0) / H) for t, _ in sink.steps]
+    assert override.seen == starts == list(range(0, 12, rate))
+    for first, (time, received) in zip(starts, sink.received):
+        held = 4 <= first < 8
+        assert (received[0] == -1.0) == held, (first, received)
+    # outside the window the connection's value is back, as without the manipulator
+    plain = Sink("sink")
+    again = MasterAlgorithm([Source("src", f, H), plain], [Link("src", "y", "sink", "u")], {"sink": rate},
+                            coupling, H, T0)
+    again.initialize(STOP)
+    again.run(12)
+    assert [r for s, r in zip(starts, sink.received) if not 4 <= s < 8] == \
+        [r for s, r in zip(starts, plain.received) if not 4 <= s < 8]
+
+
+def test_a_manipulator_of_an_unknown_component_is_refused():
+    with pytest.raises(ValueError, match="a manipulator of 'ghost': no such component"):
+        MasterAlgorithm([Constant("c", 1.0)], [], {}, "jacobi", H, T0,
+                        manipulators=[Override(Sink("ghost"), 0, 1)])

@@ -44,3 +44,31 @@ def test_at_a_second_of_delay_the_operator_feels_the_environment(tmp_path):
     assert abs(float(row["felt_K_ratio"]) - 1) < 0.05 and abs(float(row["felt_B_ratio"]) - 1) < 0.05
     assert abs(float(row["felt_m"])) < 0.05                          # kg; the master alone is 20 kg
     assert float(row["perceptual_error"]) < JND
+
+
+def test_when_the_environment_stiffens_during_the_run_the_estimate_follows_and_the_loop_stays_stable(tmp_path):
+    """The model's weak case: environment.k doubles at 6 s (a scenario event, Case II, 100 ms).
+    The real contact force jumps at once (the slave presses into a stiffer wall where the model
+    says the old one is); the estimate needs its forgetting memory to follow, the master's model
+    a delay later; the rendered force moves within its rate bound throughout."""
+    system = configure(case=2, controller="mmt", delay=0.1, t_end=12.0, events=("6:environment.k=40000",))
+    result = run_system(system, tmp_path, progress=False, plot=False)
+    assert result.status == "completed"
+    d = read_results(tmp_path / "results.csv")
+    t, k_hat, k_r = d["time"], d["controller_remote.k_hat_tx"], d["controller.k_r"]
+    at = int(np.searchsorted(t, 6.0))
+    assert np.max(np.abs(k_hat[:at + 1] / 20000.0 - 1)) < 1e-3           # the old wall, known
+    f_e = d["environment.f"]
+    assert abs(f_e[at + 1] - f_e[at]) > 10 * abs(f_e[at] - f_e[at - 1])  # the jump of the real force
+    late = t >= 11.5
+    assert np.max(np.abs(k_hat[late] / 40000.0 - 1)) < 1e-2
+    assert np.max(np.abs(k_r[late] / 40000.0 - 1)) < 1e-2
+    within = np.abs(k_hat / 40000.0 - 1) <= 0.1
+    took = t[np.nonzero(~within)[0][-1] + 1] - 6.0        # from the step to staying within 10 %
+    print(f"mmt, environment.k 20000 -> 40000 N/m at 6 s: k^ within 10 % after {took:.2f} s; "
+          f"|f_e| {np.max(np.abs(f_e[:at])):.0f} -> {np.max(np.abs(f_e[at:])):.0f} N")
+    assert 0.5 < took < 4.0
+    alpha, beta, dt = Scaling().alpha, Scaling().beta, system.step
+    dk, db, dc = (np.diff(d[f"controller.{n}"]) for n in ("k_r", "b_r", "c_r"))
+    jump = np.abs(beta * ((dk * d["master.x"][1:] + db * d["master.xd"][1:]) / alpha + dc))
+    assert np.max(jump) <= 500.0 * dt * (1 + 1e-9)       # the default df_rate, 500 N/s

@@ -73,11 +73,12 @@ class Adapter:
         self.declare(Variable(name, "Real", causality, variability, description, unit, initial), value)
 
     def add_parameters(self, record_cls, prefix: str = "", defaults=None, describe: str = "",
-                       signal_unit: str = "", skip: tuple[str, ...] = ()) -> None:
+                       signal_unit: str = "", skip: tuple[str, ...] = (), tunable: bool = False) -> None:
         """One FMI parameter per field of the dataclass `record_cls` (but those in `skip`),
         named prefix + field; fields whose unit is "signal" get `signal_unit`; a field with
         `choices` in its metadata, (type name, names), is an Integer valued 1, 2, ... for those
-        names (the names in the description and in the annotation: fmisupport.fmi)."""
+        names (the names in the description and in the annotation: fmisupport.fmi). `tunable`:
+        a host may set them between steps (the adapter takes them up: `retuned`)."""
         for f in fields(record_cls):
             if f.name in skip:
                 continue
@@ -98,7 +99,7 @@ class Adapter:
             else:
                 kind = "Real"
             unit = f.metadata.get("unit", "") if kind == "Real" else ""
-            self.declare(Variable(name, kind, "parameter", "fixed", description,
+            self.declare(Variable(name, kind, "parameter", "tunable" if tunable else "fixed", description,
                                   signal_unit if unit == "signal" else unit), value)
 
     def add_parameter(self, name: str, value: float, unit: str, description: str) -> None:
@@ -134,6 +135,16 @@ class Adapter:
             return self.choices[name].name(value)
         except ValueError as err:
             raise ModelError(f"{name} = {value!r}: {err}") from None
+
+    def retuned(self, record, prefix: str = ""):
+        """`record` (read from tunable parameters) read again if the host changed any of them since:
+        the step is refused, with the range expected, if a new value is out of range."""
+        if all(getattr(self.slave, prefix + f.name) == getattr(record, f.name) for f in fields(record)):
+            return record
+        try:
+            return self.read_record(type(record), prefix)
+        except ValueError as err:
+            raise StepRefused(f"invalid parameter: {err}") from None
 
     def describe(self, root: Element) -> Element:
         """The model description with the units the variables use, the named values and the

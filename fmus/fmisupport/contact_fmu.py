@@ -2,6 +2,8 @@
 
 f = f_r(t) - b x' - k (x - x0) is computed at every communication point (end of initialization,
 end of each do_step) from the inputs as they are then (direct feedthrough) and the FMU's time.
+b, k and x0 are tunable: set between steps (a scenario event: a stiffer wall from t = 5 s), they
+hold from the next step on.
 """
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ from plant.profiles import ProfileSpec, make_profile
 class ContactAdapter(Adapter):
     def __init__(self, slave, impedance: ImpedanceParams, force: ProfileSpec):
         super().__init__(slave)
-        self.add_parameters(ImpedanceParams, "", impedance)
+        self.add_parameters(ImpedanceParams, "", impedance, tunable=True)
         self.add_parameters(ProfileSpec, "fr_", force, "exogenous force f_r(t): ", "N")
         self.add_input("x", "m", "end-effector position of the robot in contact")
         self.add_input("xd", "m/s", "end-effector velocity of the robot in contact")
@@ -32,6 +34,7 @@ class ContactAdapter(Adapter):
         s.f = interaction_force(self.impedance, s.f_r, s.x, s.xd)
 
     def do_step(self, current_time, step_size):
+        self.impedance = self.retuned(self.impedance)
         end = current_time + step_size
         self._publish(end)
         return self.discard_if_not_finite(end, f=self.slave.f)
