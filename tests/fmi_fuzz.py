@@ -4,7 +4,8 @@
 
 Each sequence runs in a child process forked from one that has the FMU instantiated, so that a
 crash or a hang ends that child only: random FMI calls (life cycle in any order, doStep with
-odd times and steps, setters on any Real with odd values, getters, reset, the FMU state
+odd times and steps, setters on any Real with odd values, on the Integers, Booleans and Strings
+with odd values, now and then on a variable of another type, getters, reset, the FMU state
 functions), each call's status noted. A sequence's verdict is one of
     clean       no signal, returned in time, and every OK getter gave finite values
     crash       the child died of a signal (SIGSEGV, SIGABRT, ...)
@@ -31,6 +32,8 @@ from collections import Counter
 from fmpy import extract, read_model_description
 
 ODD_NUMBERS = (float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 0.0, -1.0, 5e-324)
+ODD_INTEGERS = (0, -1, 1, 2, 9, 2 ** 31 - 1, -2 ** 31)
+ODD_TEXTS = ("", "x" * 100_000, "/dev/zero", "/nonexistent.csv", "constant", "\u00e9\u4e2d")
 STEPS = (1e-3, 1e-4, 0.0, -1e-3, -1.0, 1000.0, float("nan"), float("inf"))
 
 
@@ -46,6 +49,9 @@ class Target:
         self.reals = [v.valueReference for v in reals]
         self.outputs = [v.valueReference for v in reals if v.causality == "output"]
         self.inputs = [v.valueReference for v in reals if v.causality == "input"]
+        self.others = {kind: [v.valueReference for v in self.md.modelVariables if v.type in types]
+                       for kind, types in (("integer", ("Integer", "Int32")), ("boolean", ("Boolean",)),
+                                           ("string", ("String",)))}
 
     def instantiate(self):
         if self.fmi == 2:
@@ -93,6 +99,19 @@ def _calls(target: Target, fmu, rng: random.Random, clock: list[float]):
             (fmu.setReal if v2 else fmu.setFloat64)([vr], [some(ODD_NUMBERS) if rng.random() < 0.2 else
                                                            rng.uniform(-100, 100)])
 
+    def set_other():   # Integer, Boolean, String setters, now and then on a variable of another type
+        kind = some(("integer", "boolean", "string"))
+        pool = target.others[kind] + (target.reals[:1] if rng.random() < 0.2 else [])
+        if not pool:
+            return
+        vrs = rng.sample(pool, k=min(len(pool), rng.randint(1, 2)))
+        if kind == "integer":
+            (fmu.setInteger if v2 else fmu.setInt32)(vrs, [some(ODD_INTEGERS) for _ in vrs])
+        elif kind == "boolean":
+            fmu.setBoolean(vrs, [some((True, False)) for _ in vrs])
+        else:
+            fmu.setString(vrs, [some(ODD_TEXTS) for _ in vrs])
+
     def get_outputs():
         return list((fmu.getReal if v2 else fmu.getFloat64)(target.outputs))
 
@@ -101,13 +120,14 @@ def _calls(target: Target, fmu, rng: random.Random, clock: list[float]):
         (fmu.setFMUState if not v2 else fmu.setFMUstate)(state)
 
     return {"setup": setup, "enter": enter, "exit": fmu.exitInitializationMode, "step": do_step,
-            "set_real": set_real, "set_input": set_input, "get": get_outputs, "terminate": fmu.terminate,
+            "set_real": set_real, "set_other": set_other, "set_input": set_input, "get": get_outputs,
+            "terminate": fmu.terminate,
             "reset": fmu.reset, "fmu_state": fmu_state}
 
 
 # a valid run is the likeliest path, so that the deep states are reached
-WEIGHTS = {"setup": 2, "enter": 3, "exit": 3, "step": 10, "set_real": 3, "set_input": 4, "get": 6, "terminate": 1,
-           "reset": 1, "fmu_state": 1}
+WEIGHTS = {"setup": 2, "enter": 3, "exit": 3, "step": 10, "set_real": 3, "set_other": 2, "set_input": 4, "get": 6,
+           "terminate": 1, "reset": 1, "fmu_state": 1}
 
 
 def run_sequence(target: Target, fmu, seed: int, write) -> None:

@@ -74,9 +74,10 @@ def test_sweep_writes_rows_resumes_and_refuses_points_that_can_never_run(tmp_pat
     assert json.loads((out / "points.json").read_text())[2]["controller"] == "occ"
 
 
-def test_identical_inputs_give_identical_rows(tmp_path, backend):
+def test_identical_inputs_give_identical_rows(tmp_path):
+    """Two pools give the same row (dask gives the local rows: the backend test below)."""
     p = [Point(2, "dc", t_end=12.0, delay_fwd=2e-3, delay_bwd=2e-3)]
-    a = run_sweep(p, tmp_path / "a", progress=False, **backend)[0]
+    a = run_sweep(p, tmp_path / "a", workers=2, progress=False)[0]
     b = run_sweep(p, tmp_path / "b", workers=1, progress=False)[0]
     assert {k: v for k, v in a.items() if k != "wall_time_s"} == {k: v for k, v in b.items() if k != "wall_time_s"}
 
