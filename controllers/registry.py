@@ -58,6 +58,15 @@ class LawEntry:
         law_cls, gains_cls = (getattr(module, name) for name in self.central)
         return {"central": continuous(law_cls, gains_cls)}
 
+    def make(self, model, **gains):
+        """A central law's object, with the model knowledge `model` and `gains` overriding its
+        defaults (the paper's gains)."""
+        if self.two_site:
+            raise ValueError(f"law {self.name!r} has a local and a remote part, not one law object")
+        module = importlib.import_module(self.module)
+        law_cls, gains_cls = (getattr(module, name) for name in self.central)
+        return law_cls(model, gains_cls(**gains))
+
     def fmu_name(self, role: str) -> str:
         return self.fmu if role == "central" else self.fmu + role.capitalize()
 

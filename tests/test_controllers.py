@@ -19,13 +19,15 @@ from scipy.linalg import expm
 from controllers import sampled
 from controllers.common import Commands, Measurements, Modal, TaskSpace, TeleopModel
 from controllers.dc import DC, DCGains
-from controllers.laws import LAWS, make_law
 from controllers.mssmc import MSSMC, MSSMCGains
 from controllers.ndob import NDOB, NDOBGains, torques, virtual_controls
 from controllers.occ import OCC, OCCGains
+from controllers.registry import LAWS, law as registry_law
 from plant.interaction import ImpedanceParams, interaction_force
 from plant.params import ParameterError
 from plant.robot import RobotParams, acceleration, advance
+
+CENTRAL = sorted(name for name, entry in LAWS.items() if not entry.two_site)   # one law object each
 
 # --------------------------------------------------------------------------------------------
 # models and helpers
@@ -420,10 +422,10 @@ def test_hold_advance_is_accurate_for_tiny_decay():
         assert got == pytest.approx(expected, rel=1e-12)
 
 
-@pytest.mark.parametrize("name", sorted(LAWS))
+@pytest.mark.parametrize("name", CENTRAL)
 def test_step_advances_the_held_forcing_then_samples(name):
     rng = np.random.default_rng(21)
-    law = make_law(name, GENERAL)
+    law = registry_law(name).make(GENERAL)
     y0, y1 = random_measurements(rng), random_measurements(rng)
     state0, cmd0 = sampled.start(law, y0)
     assert state0.xc == law.initial_state(y0)
@@ -438,10 +440,10 @@ def test_step_advances_the_held_forcing_then_samples(name):
 # (f) continuous-time derivative vs. the discrete step
 # --------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("name", sorted(LAWS))
+@pytest.mark.parametrize("name", CENTRAL)
 def test_derivative_matches_discrete_step(name):
     rng = np.random.default_rng(22)
-    law = make_law(name, GENERAL)
+    law = registry_law(name).make(GENERAL)
     eps = np.finfo(float).eps
     for _ in range(5):
         y = random_measurements(rng)
@@ -467,7 +469,7 @@ def test_derivative_matches_discrete_step(name):
 @pytest.mark.parametrize("model", [CASE_I, GENERAL], ids=["case_I", "general"])
 def test_observers_start_with_zero_estimates(name, model):
     rng = np.random.default_rng(23)
-    law = make_law(name, model)
+    law = registry_law(name).make(model)
     for _ in range(10):
         y = random_measurements(rng, scale=3.0)   # nonzero velocities and forces
         _, cmd = sampled.start(law, y)
@@ -486,7 +488,7 @@ def test_ndob_initial_state_spec():
 @pytest.mark.parametrize("model", [CASE_I, GENERAL], ids=["case_I", "general"])
 def test_mssmc_sliding_integrals_start_at_zero(model):
     rng = np.random.default_rng(24)
-    law = make_law("mssmc", model)
+    law = registry_law("mssmc").make(model)
     for _ in range(10):
         y = random_measurements(rng, scale=3.0)
         state, cmd = sampled.start(law, y)
@@ -630,7 +632,7 @@ def test_ndob_f_r_dot_knowledge_matters_only_when_f_r_dot_is_nonzero():
 
 def test_make_law_rejects_unknown_names():
     with pytest.raises(ValueError) as err:
-        make_law("pid", CASE_I)
+        registry_law("pid")
     msg = str(err.value)
     assert "'pid'" in msg
     for name in ("ndob", "occ", "dc", "mssmc"):
@@ -646,13 +648,13 @@ def test_make_law_builds_each_law_with_the_paper_gains():
         "ndob": (NDOB, dict(l1=100.0, l2=100.0, k_PD=40.0, k_PP=400.0, k_F=20.0, knows_f_r_dot=True)),
     }
     for name, (cls, gains) in expected.items():
-        law = make_law(name, CASE_I)
+        law = registry_law(name).make(CASE_I)
         assert type(law) is cls and law.name == name
         for key, value in gains.items():
             assert getattr(law.gains, key) == value, (name, key)
-    assert make_law("ndob", CASE_I, l1=50.0, knows_f_r_dot=False).gains.l1 == 50.0
+    assert registry_law("ndob").make(CASE_I, l1=50.0, knows_f_r_dot=False).gains.l1 == 50.0
     with pytest.raises(TypeError):
-        make_law("occ", CASE_I, l1=50.0)
+        registry_law("occ").make(CASE_I, l1=50.0)
 
 
 def test_default_model_is_case_I():

@@ -16,7 +16,7 @@ from fmpy.validation import validate_fmu
 from conftest import FMU_NAMES, PROFILE, fmu_path
 from controllers import sampled
 from controllers.common import Measurements, TeleopModel
-from controllers.laws import make_law
+from controllers.registry import law as registry_law
 from plant.interaction import ImpedanceParams, interaction_force
 from plant.profiles import ProfileSpec, make_profile
 from plant.robot import RobotParams, advance
@@ -106,7 +106,7 @@ def test_controller_fmu_matches_pure_law(run_fmu, law):
     name = {"ndob": "ControllerNDOB", "occ": "ControllerOCC", "dc": "ControllerDC", "mssmc": "ControllerMSSMC"}[law]
     res = run_fmu(name, STOP, STEP, start, {k: v.tolist() for k, v in signals.items()})
     assert res["error"] is None, res
-    pure = make_law(law, model)
+    pure = registry_law(law).make(model)
 
     def y(i):
         return Measurements(*(signals[k][i] for k in ("q_m", "qd_m", "q_s", "qd_s", "f_h", "f_e", "f_rh_dot", "f_re_dot")))
