@@ -18,12 +18,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from controllers.registry import LAWS
 from orchestrator.results import read_results
 from orchestrator.run import run_system
 from reference.loop import Loop, UnsupportedSystem, compile_structure, flatten, unflatten
 from studies.system import configure
 
-LAWS = ("ndob", "occ", "dc", "mssmc", "pf-pd", "wave", "tdpa", "pd-damping", "mmt")
 SIGNALS = ("e_P", "e_F", "master.x", "slave.x", "operator.f", "environment.f")
 TOLERANCE = 1e-9
 
