@@ -38,11 +38,10 @@ fmus3: $(STAMP)
 run: fmus
 	$(BIN)/teleop run --case 2 --controller ndob --out $(OUT)/case2_ndob
 
-# in parallel, one worker per core (pytest-xdist; worksteal: an idle worker takes queued tests
-# from a busy one, so the long tests do not leave one core idle at the end); runs several tests
-# need are computed once per session (tests/conftest.py: once, paper_runs, built_fmu)
+# in parallel, one worker per core (pytest-xdist); runs several tests need are computed once per
+# session (tests/conftest.py: once, paper_runs, built_fmu)
 test: fmus fmus3
-	$(BIN)/python -m pytest -q -n auto --dist worksteal --durations=15 -m "not cofmupy" tests
+	$(BIN)/python -m pytest -q -n auto --durations=15 -m "not cofmupy" tests
 
 # CoFmuPy runs the exported Case II (tests/test_cofmupy.py); it pins fmpy and pythonfmu versions
 # of its own, so it gets an environment of its own
