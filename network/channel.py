@@ -32,6 +32,9 @@ from collections import deque
 from dataclasses import dataclass, field, fields
 
 LOSS_MODELS = ("bernoulli", "gilbert-elliott")
+# the random streams: one per direction between the sites (links of a direction share fates);
+# named values, not free text, so that every FMI tool can set a Channel FMU's stream
+STREAMS = ("", "forward", "backward")
 
 
 class ChannelError(ValueError):
@@ -61,7 +64,8 @@ class ChannelParams:
     ge_loss_bad: float = _param(1.0, "1", "Gilbert-Elliott: loss probability in the bad state")
     packet_period: float = _param(0.0, "s", "the sender sends a packet every packet_period (0: every sample)")
     seed: int = _param(0, "", "seed of the random draws (jitter, loss)")
-    stream: str = _param("", "", "name of the random stream (e.g. forward, backward): same seed and stream, same fates")
+    stream: str = field(default="", metadata={"unit": "", "description": "random stream: same seed and stream, "
+                                              "same fates", "choices": ("Stream", STREAMS)})
 
     def __post_init__(self):
         found = problems(self)
@@ -117,8 +121,8 @@ def problems(p: ChannelParams) -> list[str]:
         out.append(f"seed = {p.seed!r}: expected a whole number in [{SEED_RANGE[0]}, {SEED_RANGE[1]}]")
     if not isinstance(p.reorder, bool):
         out.append(f"reorder = {p.reorder!r}: expected true or false")
-    if not isinstance(p.stream, str):
-        out.append(f"stream = {p.stream!r}: expected a name")
+    if p.stream not in STREAMS:
+        out.append(f"stream = {p.stream!r}: expected one of {', '.join(map(repr, STREAMS))}")
     return out
 
 

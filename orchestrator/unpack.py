@@ -142,10 +142,10 @@ def _named_values(stamp: tuple[str, int, int]) -> dict[str, dict[str, int]]:
         text = path.read_bytes()
     root = ET.fromstring(text)
     out = {}
-    for holder in (*root.findall(f"VendorAnnotations/Tool[@name='{CHOICES_TOOL}']"),
-                   *root.findall(f"Annotations/Annotation[@type='{CHOICES_TOOL}']")):
-        for choices in holder.findall("Choices"):
-            out[choices.get("variable")] = {item.get("name"): int(item.get("value")) for item in choices}
+    for holder in (*root.findall(f"VendorAnnotations/Tool[@name='{CHOICES_TOOL}']/NamedValues"),
+                   *root.findall(f"Annotations/Annotation[@type='{CHOICES_TOOL}']/NamedValues")):
+        for variable in holder.findall("Variable"):
+            out[variable.get("name")] = {item.get("name"): int(item.get("value")) for item in variable}
     return out
 
 

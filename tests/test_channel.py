@@ -98,6 +98,7 @@ def test_loss_drops_about_the_given_fraction_of_packets():
      "ge_loss_good = 1.0: the channel would lose every packet in the good state it never leaves"),
     ({"loss_model": "gilbert-elliott", "ge_p_gb": 0.1, "ge_loss_good": 1.0},
      "ge_loss_good = 1.0: the channel would lose every packet in the good state it shares with a bad state"),
+    ({"stream": "sideways"}, "stream = 'sideways': expected one of '', 'forward', 'backward'"),
 ])
 def test_bad_channel_parameters_are_named(kwargs, message):
     with pytest.raises(ParameterError, match="^" + re.escape(message)):

@@ -131,7 +131,7 @@ START = {   # non-default start values where they change what the FMU computes (
     "Operator": {"k": 5000.0, "fr_profile": PROFILE["raised_cosine"], "fr_offset": 0.0, "fr_amplitude": 50.0,
                  "fr_omega": np.pi},
     "Environment": {"b": 50.0, "k": 2000.0, "x0": 0.002},
-    "Channel": {"delay": 0.003, "jitter": 0.002, "loss": 0.1, "seed": 11, "stream": "forward", "reorder": True,
+    "Channel": {"delay": 0.003, "jitter": 0.002, "loss": 0.1, "seed": 11, "stream": 2, "reorder": True,   # stream 2: forward
                 "input_at_step_end": True},
 }
 

@@ -33,6 +33,7 @@ from xml.etree.ElementTree import Element, SubElement
 KINDS = ("Real", "Integer", "Boolean", "String")
 FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 CHOICES_TOOL = "org.teleop-fmi.choices"   # the annotation's tool (FMI 2.0) or type (FMI 3.0)
+EMPTY = '""'                               # how a listing shows the empty name
 
 
 @dataclass(frozen=True)
@@ -64,21 +65,22 @@ class Choices:
         raise ValueError(f"expected one of {self.listing()}")
 
     def listing(self) -> str:
-        return ", ".join(f"{i} ({name})" for i, name in enumerate(self.names, 1))
+        return ", ".join(f"{i} ({name or EMPTY})" for i, name in enumerate(self.names, 1))
 
 
 def choices_annotation(choices: dict[str, Choices], fmi3: bool) -> Element:
     """The named values of every Integer with choices, as FMI 2.0's <VendorAnnotations> or
-    FMI 3.0's <Annotations>:
-        <Choices variable="d_profile" type="ProfileKind"><Item name="constant" value="1"/> ..."""
+    FMI 3.0's <Annotations>, in one element (FMI 2.0's <Tool> holds at most one):
+        <NamedValues><Variable name="d_profile" type="ProfileKind"><Item name="constant" value="1"/> ..."""
     if fmi3:
         root = Element("Annotations")
         tool = SubElement(root, "Annotation", {"type": CHOICES_TOOL})
     else:
         root = Element("VendorAnnotations")
         tool = SubElement(root, "Tool", {"name": CHOICES_TOOL})
+    holder = SubElement(tool, "NamedValues")
     for variable, c in choices.items():
-        node = SubElement(tool, "Choices", {"variable": variable, "type": c.type_name})
+        node = SubElement(holder, "Variable", {"name": variable, "type": c.type_name})
         for i, name in enumerate(c.names, 1):
             SubElement(node, "Item", {"name": name, "value": str(i)})
     return root
