@@ -148,215 +148,261 @@ def build_system(data: dict, problems: list[str] | None = None, check=None) -> S
     """The System described by `data`; raises InvalidSystem with every structural problem
     (and those passed in `problems`). `check(system) -> list[str]` adds further problems
     (variable_problems: against the FMUs), run on the parts that could be built, so that
-    everything is reported at once."""
-    problems = list(problems or [])
-    for key in data:
-        if key not in TABLES:
-            problems.append(f"unknown table [{key}]{nearest(key, TABLES, 'tables')}")
-    sysd = data.get("system", {})
-    _unknown_keys(problems, "system", sysd, KEYS["system"])
-    fmu_dir = Path(sysd.get("fmu_dir", "."))
-    step = number(problems, "system.step", sysd.get("step"), 1e-3, positive=True)
-    start_time = number(problems, "system.start_time", sysd.get("start_time"), 0.0)
-    stop_time = number(problems, "system.stop_time", sysd.get("stop_time"), 10.0)
-    if stop_time <= start_time:
-        problems.append(f"system.stop_time = {stop_time!r}: expected a time after start_time = {start_time!r}")
-    elif step > 0 and whole_multiple(stop_time - start_time, step) is None:
-        n = (stop_time - start_time) / step
-        problems.append(f"system.stop_time = {stop_time!r}: the run must be a whole number of steps of "
-                        f"{step!r} s; nearest valid: {tidy(start_time + math.floor(n) * step)!r} or "
-                        f"{tidy(start_time + math.ceil(n) * step)!r}")
-    horizon = sysd.get("horizon")
-    if horizon is not None:
-        horizon = number(problems, "system.horizon", horizon, stop_time)
-        if step > 0 and whole_multiple(horizon - start_time, step) is None:
-            problems.append(f"system.horizon = {horizon!r}: expected a whole number of steps of {step!r} s")
-    coupling = sysd.get("coupling", "gauss-seidel")
-    if coupling not in COUPLINGS:
-        problems.append(f"system.coupling = {coupling!r}: expected one of {', '.join(COUPLINGS)}")
-
-    channel = data.get("channel", {})
-    delays = {d: number(problems, f"channel.{d}", channel.get(d), 0.0, nonnegative=True)
-              for d in ("forward", "backward")}
-    via = channel.get("via", "connections")
-    if via not in DELAYS_VIA:
-        problems.append(f"channel.via = {via!r}: expected one of {', '.join(DELAYS_VIA)}")
-    settings = channel_settings(channel, via, problems)
-
-    comps_raw = data.get("components", {})
-    if not comps_raw:
-        problems.append("components: the system has no components")
-    starts = _resolve_start(problems, comps_raw)
-    components = []
-    for name, spec in comps_raw.items():
-        where = f"components.{name}"
-        if not isinstance(spec, dict):
-            problems.append(f"{where} = {spec!r}: expected a table with fmu, site, steps, start")
-            continue
-        _unknown_keys(problems, where, spec, KEYS["component"])
-        fmu = spec.get("fmu")
-        if not isinstance(fmu, str):
-            problems.append(f"{where}.fmu = {fmu!r}: expected the path of an FMU file")
-            fmu = ""
-        path = (fmu_dir / fmu).resolve() if fmu else Path()
-        if fmu and not path.is_file():
-            problems.append(f"{where}.fmu: FMU file {path} does not exist (build the FMUs with `make fmus`)")
-        site = spec.get("site", "local")
-        if site not in SITES:
-            problems.append(f"{where}.site = {site!r}: expected one of {', '.join(SITES)}")
-        steps = spec.get("steps", 1)
-        if isinstance(steps, float) and steps.is_integer():
-            steps = int(steps)
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-            problems.append(f"{where}.steps = {steps!r}: the communication step must be a whole multiple "
-                            "(>= 1) of the system step")
-            steps = 1
-        components.append(Component(name, path, site, steps, starts.get(name, {})))
-    by_name = {c.name: c for c in components}
-
-    def known(inst: str, where: str) -> bool:
-        if inst in by_name:
-            return True
-        problems.append(f"{where}: unknown instance '{inst}'{nearest(inst, by_name, 'instances')}")
-        return False
-
-    # a system whose delays are Channel FMUs already (a loaded SSP) reports their delays
-    for direction in ("forward", "backward"):
-        carried = {by_name[n].start.get("delay") for n, d in channel.get("instances", {}).items()
-                   if d == direction and n in by_name}
-        if len(carried) > 1:
-            problems.append(f"the {direction} Channel FMUs carry different delays ({', '.join(map(repr, carried))} s): "
-                            f"expected one {direction} delay")
-        elif carried and isinstance(next(iter(carried)), (int, float)):
-            delays[direction] = float(next(iter(carried)))
-
-    connections = []
-    driven: dict[str, str] = {}
-    for i, conn in enumerate(data.get("connections", [])):
-        where = f"connections[{i}]"
-        _unknown_keys(problems, where, conn, KEYS["connection"])
-        src = split_ref(problems, f"{where}.from", conn.get("from"))
-        dst = split_ref(problems, f"{where}.to", conn.get("to"))
-        if src is None or dst is None:
-            continue
-        ok_src = known(src[0], f"{where}.from = '{conn.get('from')}'")
-        ok_dst = known(dst[0], f"{where}.to = '{conn.get('to')}'")
-        key = f"{dst[0]}.{dst[1]}"
-        if key in driven:
-            problems.append(f"input {key} is driven twice: by {driven[key]} and by {src[0]}.{src[1]}")
-        driven[key] = f"{src[0]}.{src[1]}"
-        direction = None
-        if ok_src and ok_dst and by_name[src[0]].site != by_name[dst[0]].site:
-            direction = "forward" if by_name[src[0]].site == "local" else "backward"
-        if "delay" in conn:
-            delay = number(problems, f"{where}.delay", conn["delay"], 0.0, nonnegative=True)
-        else:
-            delay = delays[direction] if direction else 0.0
-        model = settings.get(direction) if direction and "delay" not in conn else None
-        connections.append(Connection(src[0], src[1], dst[0], dst[1], delay, model))
-
-    for c in connections:
-        if c.source in by_name and step > 0:
-            unit = by_name[c.source].steps * step
-            if whole_multiple(c.delay, unit) is None:
-                n = c.delay / unit
-                problems.append(f"delay {c.delay!r} s on {c.label} is not a whole number of the sender's "
-                                f"steps ({unit!r} s); nearest valid: {tidy(math.floor(n) * unit)!r} or "
-                                f"{tidy(math.ceil(n) * unit)!r}")
-
-    if step > 0:
-        problems += packet_period_problems(connections, components, step)
-
-    order = sysd.get("order")
-    if order is None:
-        order = derive_order([c.name for c in components], connections)
-    else:
-        unknown = [o for o in order if o not in by_name]
-        missing = [c.name for c in components if c.name not in order]
-        if unknown:
-            problems.append(f"system.order names unknown instances: {', '.join(unknown)}")
-        if missing:
-            problems.append(f"system.order misses instances: {', '.join(missing)}")
-        repeated = sorted({o for o in order if order.count(o) > 1})
-        if repeated:
-            problems.append(f"system.order names instances more than once: {', '.join(repeated)}")
-
-    inserted: tuple[str, ...] = ()
-    if via == "fmu" and not problems:
-        channel_fmu = (fmu_dir / channel.get("fmu", "Channel.fmu")).resolve()
-        components, connections, order, inserted = insert_channels(
-            components, connections, list(order), coupling, channel_fmu, settings, problems, step)
-        by_name = {c.name: c for c in components}
-
-    signals = {}
-    for name, terms in data.get("signals", {}).items():
-        signals[name] = {}
-        for ref, coef in terms.items():
-            parts = split_ref(problems, f"signals.{name}", ref)
-            if parts:
-                known(parts[0], f"signals.{name}: '{ref}'")
-            signals[name][ref] = _coefficient(problems, f"signals.{name}.{ref}", coef, starts)
-
-    rec = data.get("record", {})
-    _unknown_keys(problems, "record", rec, KEYS["record"])
-    record = tuple(rec.get("variables", []))
-    every = rec.get("every", 1)
-    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
-        problems.append(f"record.every = {every!r}: expected a whole number >= 1 of steps")
-        every = 1
-    for ref in record:
-        parts = split_ref(problems, "record.variables", ref)
-        if parts:
-            known(parts[0], f"record.variables: '{ref}'")
-
-    mraw = data.get("metrics", {})
-    _unknown_keys(problems, "metrics", mraw, KEYS["metrics"])
-    for name in mraw.get("signals", []):
-        if name not in signals:
-            problems.append(f"metrics.signals: '{name}' is not a signal defined in [signals]"
-                            f"{nearest(name, signals, 'signals')}")
-    windows = []
-    for w in mraw.get("windows", []):
-        if not (isinstance(w, list) and len(w) == 2 and all(isinstance(v, (int, float)) for v in w) and w[1] > w[0]):
-            problems.append(f"metrics.windows: {w!r} is not a window [t0, t1] with t1 > t0")
-        else:
-            windows.append((float(w[0]), float(w[1])))
-    metrics = MetricsSpec(tuple(mraw.get("signals", [])),
-                          {k: number(problems, f"metrics.bands.{k}", v, 0.0, positive=True)
-                           for k, v in mraw.get("bands", {}).items()},
-                          number(problems, "metrics.final_window", mraw.get("final_window"), 0.5, positive=True),
-                          tuple(windows))
-    div = data.get("divergence", {})
-    _unknown_keys(problems, "divergence", div, KEYS["divergence"])
-    limit = number(problems, "divergence.limit", div.get("limit"), math.inf, positive=True) \
-        if "limit" in div else math.inf
-    limits = {k: number(problems, f"divergence.limits.{k}", v, math.inf, positive=True)
-              for k, v in div.get("limits", {}).items()}
-    for k in limits:
-        if k not in record:
-            problems.append(f"divergence.limits.{k}: not a recorded variable{nearest(k, record, 'recorded variables')}")
-    for i, plot in enumerate(data.get("plot", [])):
-        _unknown_keys(problems, f"plot[{i}]", plot, KEYS["plot"])
-        for name in plot.get("signals", []):
-            if name not in signals and name not in record:
-                problems.append(f"plot '{plot.get('title', '')}': '{name}' is neither a signal nor a recorded variable"
-                                f"{nearest(name, list(signals) + list(record), 'signals and recorded variables')}")
-    events = _events(problems, data.get("events", []), start_time, stop_time, step, {c.name for c in components})
+    everything is reported at once. One step per table, in the order a run needs them."""
+    b = _Builder(data, list(problems or []))
+    b.times()
+    b.channel()
+    b.components()
+    b.connections()
+    b.order()
+    b.channel_fmus()
+    signals = b.signals()
+    record, every = b.record()
+    metrics = b.metrics(signals)
+    limit, limits = b.divergence(record)
+    b.plots(signals, record)
+    events = _events(b.problems, data.get("events", []), b.start_time, b.stop_time, b.step, set(b.by_name))
     system = System(
-        source=sysd.get("source", ""), description=sysd.get("description", ""),
-        components=tuple(components), connections=tuple(connections), coupling=coupling, order=tuple(order),
-        start_time=start_time, stop_time=stop_time, step=step, channel=delays, record=record,
+        source=b.sysd.get("source", ""), description=b.sysd.get("description", ""),
+        components=tuple(b.comps), connections=tuple(b.conns), coupling=b.coupling, order=tuple(b.ordered),
+        start_time=b.start_time, stop_time=b.stop_time, step=b.step, channel=b.delays, record=record,
         record_every=every, signals=signals,
         metrics=metrics, divergence_limit=limit, divergence_limits=limits,
         plots=tuple(data.get("plot", [])), labels=dict(data.get("labels", {})),
-        delays_via=via, channel_fmus=inserted, horizon=horizon, notes=dict(data.get("summary", {})),
+        delays_via=b.via, channel_fmus=b.inserted, horizon=b.horizon, notes=dict(data.get("summary", {})),
         events=events,
     )
+    problems = b.problems
     if check is not None:
         problems += check(system)
     if problems:
         raise InvalidSystem(problems)
     return system
+
+
+class _Builder:
+    """build_system's steps: each reads its table of `data`, appends what is wrong to
+    `problems` and keeps what the later steps need."""
+
+    def __init__(self, data: dict, problems: list[str]):
+        self.data, self.problems = data, problems
+        for key in data:
+            if key not in TABLES:
+                problems.append(f"unknown table [{key}]{nearest(key, TABLES, 'tables')}")
+        self.sysd = data.get("system", {})
+        _unknown_keys(problems, "system", self.sysd, KEYS["system"])
+        self.fmu_dir = Path(self.sysd.get("fmu_dir", "."))
+        self.inserted: tuple[str, ...] = ()
+
+    def known(self, inst: str, where: str) -> bool:
+        if inst in self.by_name:
+            return True
+        self.problems.append(f"{where}: unknown instance '{inst}'{nearest(inst, self.by_name, 'instances')}")
+        return False
+
+    def times(self) -> None:
+        problems, sysd = self.problems, self.sysd
+        step = number(problems, "system.step", sysd.get("step"), 1e-3, positive=True)
+        start_time = number(problems, "system.start_time", sysd.get("start_time"), 0.0)
+        stop_time = number(problems, "system.stop_time", sysd.get("stop_time"), 10.0)
+        if stop_time <= start_time:
+            problems.append(f"system.stop_time = {stop_time!r}: expected a time after start_time = {start_time!r}")
+        elif step > 0 and whole_multiple(stop_time - start_time, step) is None:
+            n = (stop_time - start_time) / step
+            problems.append(f"system.stop_time = {stop_time!r}: the run must be a whole number of steps of "
+                            f"{step!r} s; nearest valid: {tidy(start_time + math.floor(n) * step)!r} or "
+                            f"{tidy(start_time + math.ceil(n) * step)!r}")
+        horizon = sysd.get("horizon")
+        if horizon is not None:
+            horizon = number(problems, "system.horizon", horizon, stop_time)
+            if step > 0 and whole_multiple(horizon - start_time, step) is None:
+                problems.append(f"system.horizon = {horizon!r}: expected a whole number of steps of {step!r} s")
+        coupling = sysd.get("coupling", "gauss-seidel")
+        if coupling not in COUPLINGS:
+            problems.append(f"system.coupling = {coupling!r}: expected one of {', '.join(COUPLINGS)}")
+        self.step, self.start_time, self.stop_time, self.horizon, self.coupling = (step, start_time, stop_time,
+                                                                                   horizon, coupling)
+
+    def channel(self) -> None:
+        problems = self.problems
+        self.raw_channel = channel = self.data.get("channel", {})
+        self.delays = {d: number(problems, f"channel.{d}", channel.get(d), 0.0, nonnegative=True)
+                       for d in ("forward", "backward")}
+        self.via = channel.get("via", "connections")
+        if self.via not in DELAYS_VIA:
+            problems.append(f"channel.via = {self.via!r}: expected one of {', '.join(DELAYS_VIA)}")
+        self.settings = channel_settings(channel, self.via, problems)
+
+    def components(self) -> None:
+        problems = self.problems
+        comps_raw = self.data.get("components", {})
+        if not comps_raw:
+            problems.append("components: the system has no components")
+        self.starts = _resolve_start(problems, comps_raw)
+        self.comps = []
+        for name, spec in comps_raw.items():
+            where = f"components.{name}"
+            if not isinstance(spec, dict):
+                problems.append(f"{where} = {spec!r}: expected a table with fmu, site, steps, start")
+                continue
+            _unknown_keys(problems, where, spec, KEYS["component"])
+            fmu = spec.get("fmu")
+            if not isinstance(fmu, str):
+                problems.append(f"{where}.fmu = {fmu!r}: expected the path of an FMU file")
+                fmu = ""
+            path = (self.fmu_dir / fmu).resolve() if fmu else Path()
+            if fmu and not path.is_file():
+                problems.append(f"{where}.fmu: FMU file {path} does not exist (build the FMUs with `make fmus`)")
+            site = spec.get("site", "local")
+            if site not in SITES:
+                problems.append(f"{where}.site = {site!r}: expected one of {', '.join(SITES)}")
+            steps = spec.get("steps", 1)
+            if isinstance(steps, float) and steps.is_integer():
+                steps = int(steps)
+            if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+                problems.append(f"{where}.steps = {steps!r}: the communication step must be a whole multiple "
+                                "(>= 1) of the system step")
+                steps = 1
+            self.comps.append(Component(name, path, site, steps, self.starts.get(name, {})))
+        self.by_name = {c.name: c for c in self.comps}
+        # a system whose delays are Channel FMUs already (a loaded SSP) reports their delays
+        for direction in ("forward", "backward"):
+            carried = {self.by_name[n].start.get("delay") for n, d in self.raw_channel.get("instances", {}).items()
+                       if d == direction and n in self.by_name}
+            if len(carried) > 1:
+                problems.append(f"the {direction} Channel FMUs carry different delays "
+                                f"({', '.join(map(repr, carried))} s): expected one {direction} delay")
+            elif carried and isinstance(next(iter(carried)), (int, float)):
+                self.delays[direction] = float(next(iter(carried)))
+
+    def connections(self) -> None:
+        problems, by_name, step = self.problems, self.by_name, self.step
+        self.conns = connections = []
+        driven: dict[str, str] = {}
+        for i, conn in enumerate(self.data.get("connections", [])):
+            where = f"connections[{i}]"
+            _unknown_keys(problems, where, conn, KEYS["connection"])
+            src = split_ref(problems, f"{where}.from", conn.get("from"))
+            dst = split_ref(problems, f"{where}.to", conn.get("to"))
+            if src is None or dst is None:
+                continue
+            ok_src = self.known(src[0], f"{where}.from = '{conn.get('from')}'")
+            ok_dst = self.known(dst[0], f"{where}.to = '{conn.get('to')}'")
+            key = f"{dst[0]}.{dst[1]}"
+            if key in driven:
+                problems.append(f"input {key} is driven twice: by {driven[key]} and by {src[0]}.{src[1]}")
+            driven[key] = f"{src[0]}.{src[1]}"
+            direction = None
+            if ok_src and ok_dst and by_name[src[0]].site != by_name[dst[0]].site:
+                direction = "forward" if by_name[src[0]].site == "local" else "backward"
+            if "delay" in conn:
+                delay = number(problems, f"{where}.delay", conn["delay"], 0.0, nonnegative=True)
+            else:
+                delay = self.delays[direction] if direction else 0.0
+            model = self.settings.get(direction) if direction and "delay" not in conn else None
+            connections.append(Connection(src[0], src[1], dst[0], dst[1], delay, model))
+        for c in connections:
+            if c.source in by_name and step > 0:
+                unit = by_name[c.source].steps * step
+                if whole_multiple(c.delay, unit) is None:
+                    n = c.delay / unit
+                    problems.append(f"delay {c.delay!r} s on {c.label} is not a whole number of the sender's "
+                                    f"steps ({unit!r} s); nearest valid: {tidy(math.floor(n) * unit)!r} or "
+                                    f"{tidy(math.ceil(n) * unit)!r}")
+        if step > 0:
+            problems += packet_period_problems(connections, self.comps, step)
+
+    def order(self) -> None:
+        problems, order = self.problems, self.sysd.get("order")
+        if order is None:
+            order = derive_order([c.name for c in self.comps], self.conns)
+        else:
+            unknown = [o for o in order if o not in self.by_name]
+            missing = [c.name for c in self.comps if c.name not in order]
+            if unknown:
+                problems.append(f"system.order names unknown instances: {', '.join(unknown)}")
+            if missing:
+                problems.append(f"system.order misses instances: {', '.join(missing)}")
+            repeated = sorted({o for o in order if order.count(o) > 1})
+            if repeated:
+                problems.append(f"system.order names instances more than once: {', '.join(repeated)}")
+        self.ordered = order
+
+    def channel_fmus(self) -> None:
+        """delays_via = "fmu": Channel FMUs in place of the delayed connections (a valid system only)."""
+        if self.via == "fmu" and not self.problems:
+            channel_fmu = (self.fmu_dir / self.raw_channel.get("fmu", "Channel.fmu")).resolve()
+            self.comps, self.conns, self.ordered, self.inserted = insert_channels(
+                self.comps, self.conns, list(self.ordered), self.coupling, channel_fmu, self.settings, self.problems,
+                self.step)
+            self.by_name = {c.name: c for c in self.comps}
+
+    def signals(self) -> dict:
+        signals = {}
+        for name, terms in self.data.get("signals", {}).items():
+            signals[name] = {}
+            for ref, coef in terms.items():
+                parts = split_ref(self.problems, f"signals.{name}", ref)
+                if parts:
+                    self.known(parts[0], f"signals.{name}: '{ref}'")
+                signals[name][ref] = _coefficient(self.problems, f"signals.{name}.{ref}", coef, self.starts)
+        return signals
+
+    def record(self) -> tuple[tuple[str, ...], int]:
+        problems, rec = self.problems, self.data.get("record", {})
+        _unknown_keys(problems, "record", rec, KEYS["record"])
+        record = tuple(rec.get("variables", []))
+        every = rec.get("every", 1)
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            problems.append(f"record.every = {every!r}: expected a whole number >= 1 of steps")
+            every = 1
+        for ref in record:
+            parts = split_ref(problems, "record.variables", ref)
+            if parts:
+                self.known(parts[0], f"record.variables: '{ref}'")
+        return record, every
+
+    def metrics(self, signals: dict) -> MetricsSpec:
+        problems, mraw = self.problems, self.data.get("metrics", {})
+        _unknown_keys(problems, "metrics", mraw, KEYS["metrics"])
+        for name in mraw.get("signals", []):
+            if name not in signals:
+                problems.append(f"metrics.signals: '{name}' is not a signal defined in [signals]"
+                                f"{nearest(name, signals, 'signals')}")
+        windows = []
+        for w in mraw.get("windows", []):
+            if not (isinstance(w, list) and len(w) == 2 and all(isinstance(v, (int, float)) for v in w)
+                    and w[1] > w[0]):
+                problems.append(f"metrics.windows: {w!r} is not a window [t0, t1] with t1 > t0")
+            else:
+                windows.append((float(w[0]), float(w[1])))
+        return MetricsSpec(tuple(mraw.get("signals", [])),
+                           {k: number(problems, f"metrics.bands.{k}", v, 0.0, positive=True)
+                            for k, v in mraw.get("bands", {}).items()},
+                           number(problems, "metrics.final_window", mraw.get("final_window"), 0.5, positive=True),
+                           tuple(windows))
+
+    def divergence(self, record: tuple[str, ...]) -> tuple[float, dict[str, float]]:
+        problems, div = self.problems, self.data.get("divergence", {})
+        _unknown_keys(problems, "divergence", div, KEYS["divergence"])
+        limit = number(problems, "divergence.limit", div.get("limit"), math.inf, positive=True) \
+            if "limit" in div else math.inf
+        limits = {k: number(problems, f"divergence.limits.{k}", v, math.inf, positive=True)
+                  for k, v in div.get("limits", {}).items()}
+        for k in limits:
+            if k not in record:
+                problems.append(f"divergence.limits.{k}: not a recorded variable"
+                                f"{nearest(k, record, 'recorded variables')}")
+        return limit, limits
+
+    def plots(self, signals: dict, record: tuple[str, ...]) -> None:
+        for i, plot in enumerate(self.data.get("plot", [])):
+            _unknown_keys(self.problems, f"plot[{i}]", plot, KEYS["plot"])
+            for name in plot.get("signals", []):
+                if name not in signals and name not in record:
+                    hint = nearest(name, list(signals) + list(record), "signals and recorded variables")
+                    self.problems.append(f"plot '{plot.get('title', '')}': '{name}' is neither a signal nor a "
+                                         f"recorded variable{hint}")
 
 
 def derive_order(names: list[str], connections) -> list[str]:
