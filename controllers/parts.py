@@ -20,6 +20,11 @@ part is one FMU. A part class declares
 States are explicit (nothing hides in the object), dt comes from the caller, and the same part
 runs in its FMU (fmus/fmisupport/controller_fmu.py) and in the pure-Python references
 (reference/), so the equations are written once.
+
+Mathematics: `import math` and call `math.sin(...)`, never `from math import sin`. The
+reference loop evaluates the models on arrays by pointing each model module's `math` at numpy's
+ufuncs for a while (reference.loop.array_math); a name imported from math would stay scalar
+(tests/test_architecture.py fails on one).
 """
 from __future__ import annotations
 

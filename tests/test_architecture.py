@@ -114,3 +114,19 @@ def test_no_import_cycle():
 def test_the_cycle_finder_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+@pytest.mark.parametrize("package", ["plant", "controllers"])
+def test_the_models_reach_math_through_the_module_name_the_reference_loop_swaps(package):
+    """reference.loop.array_math points a model module's `math` at numpy's ufuncs: `from math
+    import sin` or `import math as m` would escape it (the loop would silently take its scalar
+    path, or mix floats into arrays)."""
+    escaped = []
+    for path in sorted((ROOT / package).rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.module == "math":
+                escaped.append(f"{path.relative_to(ROOT)}:{node.lineno}: from math import ...")
+            elif isinstance(node, ast.Import):
+                escaped += [f"{path.relative_to(ROOT)}:{node.lineno}: import math as {a.asname}"
+                            for a in node.names if a.name == "math" and a.asname]
+    assert escaped == []
