@@ -9,6 +9,7 @@ import pytest
 
 from conftest import ROOT
 from orchestrator.results import read_results
+from orchestrator.run import run_system
 from plant.profiles import ProfileSpec, make_profile
 from studies.system import configure
 
@@ -16,12 +17,10 @@ TELEOP = ROOT / ".venv" / "bin" / "teleop"
 ENV = configure(case=2).component("environment").start
 
 
-def run(tmp_path, name, *args, fmu_dir=ROOT / "build" / "fmus"):
+def run(tmp_path, name, events=(), fmu_dir=ROOT / "build" / "fmus"):
     out = tmp_path / name
-    proc = subprocess.run([str(TELEOP), "run", "--case", "2", "--controller", "ndob", "--t-end", "2",
-                           "--fmu-dir", str(fmu_dir), "--out", str(out), "--no-plot", *args],
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    system = configure(case=2, controller="ndob", t_end=2.0, fmu_dir=str(fmu_dir), events=tuple(events))
+    assert run_system(system, out, progress=False, plot=False).status == "completed"
     return read_results(out / "results.csv"), out
 
 
@@ -37,7 +36,7 @@ def test_a_stiffness_step_holds_from_the_next_step_on_and_for_its_duration(tmp_p
     k, the one at 1.501 s the first with the old one again; before 1 s the run is the run
     without the event, bit for bit."""
     plain, _ = run(tmp_path, "plain", fmu_dir=fmu_dir)
-    stepped, out = run(tmp_path, "stepped", "--event", f"1+0.5:environment.k={2 * ENV['k']}", fmu_dir=fmu_dir)
+    stepped, out = run(tmp_path, "stepped", [f"1+0.5:environment.k={2 * ENV['k']}"], fmu_dir=fmu_dir)
     t = stepped["time"]
     k = np.where((t > 1.0 + 1e-9) & (t < 1.5 + 1e-9), 2 * ENV["k"], ENV["k"])
     spec = ProfileSpec(**{name[3:]: value for name, value in ENV.items() if name.startswith("fr_")})
@@ -50,9 +49,8 @@ def test_a_stiffness_step_holds_from_the_next_step_on_and_for_its_duration(tmp_p
     assert np.array_equal(stepped["environment.f"][before], plain["environment.f"][before])
     assert not np.array_equal(stepped["environment.f"][~before], plain["environment.f"][~before])
     # the run's system.toml holds the event: running it again gives the same results
-    again = subprocess.run([str(TELEOP), "run", str(out / "system.toml"), "--out", str(tmp_path / "again"),
-                            "--no-plot"], capture_output=True, text=True, timeout=300)
-    assert again.returncode == 0, again.stderr
+    again = configure(str(out / "system.toml"))
+    assert run_system(again, tmp_path / "again", progress=False, plot=False).status == "completed"
     assert np.array_equal(read_results(tmp_path / "again" / "results.csv")["environment.f"], stepped["environment.f"])
 
 
@@ -61,8 +59,8 @@ def test_an_input_held_for_a_window_cuts_its_connection_there_only(tmp_path):
     plain one up to 1 s, differs after; a cut of the slave's velocity for the same window gives
     another run (the override acts on the named input only)."""
     plain, _ = run(tmp_path, "plain")
-    cut, _ = run(tmp_path, "cut", "--event", "1+0.2:controller.f_e=0")
-    other, _ = run(tmp_path, "other", "--event", "1+0.2:controller.qd_s=0")
+    cut, _ = run(tmp_path, "cut", ["1+0.2:controller.f_e=0"])
+    other, _ = run(tmp_path, "other", ["1+0.2:controller.qd_s=0"])
     t = cut["time"]
     before = t <= 1.0 + 1e-9
     for res in (cut, other):
