@@ -14,6 +14,7 @@ import math
 import sys
 import weakref
 from dataclasses import MISSING, fields
+from operator import attrgetter
 from xml.etree.ElementTree import Element
 
 from fmisupport.exit_guard import release_at_exit
@@ -48,6 +49,7 @@ class Adapter:
         self.units: list[str] = []
         self.real_names: dict[int, str] = {}  # value reference -> attribute, for get/set of Reals
         self.choices: dict[str, Choices] = {}  # the Integers with named values, by variable name
+        self._getters: dict = {}               # retuned's attribute getters, by record type and prefix
         self.start_time = 0.0
 
     # -- registration -------------------------------------------------------------------------
@@ -138,8 +140,14 @@ class Adapter:
 
     def retuned(self, record, prefix: str = ""):
         """`record` (read from tunable parameters) read again if the host changed any of them since:
-        the step is refused, with the range expected, if a new value is out of range."""
-        if all(getattr(self.slave, prefix + f.name) == getattr(record, f.name) for f in fields(record)):
+        the step is refused, with the range expected, if a new value is out of range. Called at
+        every step: the comparison is two attribute getters, made once."""
+        key = (type(record), prefix)
+        if key not in self._getters:
+            names = [f.name for f in fields(record)]
+            self._getters[key] = (attrgetter(*(prefix + n for n in names)), attrgetter(*names))
+        of_slave, of_record = self._getters[key]
+        if of_slave(self.slave) == of_record(record):
             return record
         try:
             return self.read_record(type(record), prefix)
