@@ -21,14 +21,19 @@ class EventManipulator:
     def __init__(self, event: Event, comp: FmuComponent):
         self.event, self.comp, self.component = event, comp, comp.name
         self.end = None if event.rounds is None else event.start + event.rounds
-        variable, value = comp.variables[event.variable], event.value
-        if isinstance(value, str) and variable.type != "String":
-            value = named_value(value, value_names(variable, named_values(comp.path)))
         self.slot = comp.input_names.index(event.variable) if event.variable in comp.input_names else None
-        if self.slot is not None:   # the inputs array holds numbers: Strings as their index
-            value = comp.strings.index(value) if variable.type == "String" else float(value)
-        self.value = value
+        self.value = event.value if self.slot is None else self._number(comp, event)   # set_value takes names
         self.saved = self.applied = self.restored = None
+
+    @staticmethod
+    def _number(comp: FmuComponent, event: Event) -> float:
+        """The value as the inputs array holds it: a String as its index, a named value as its number."""
+        variable, value = comp.variables[event.variable], event.value
+        if variable.type == "String":
+            return comp.strings.index(value)
+        if isinstance(value, str):
+            value = named_value(value, value_names(variable, named_values(comp.path)))
+        return float(value)
 
     def _active(self, first: int) -> bool:
         return first >= self.event.start and (self.end is None or first < self.end)

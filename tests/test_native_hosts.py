@@ -59,7 +59,7 @@ START = {
     "ControllerPFPDLocal": {"b_m": 30.0, "q_m": 0.01, "qd_m": 0.02, "f_h": 1.0, "f_e_rx": 0.2},
     "ControllerPFPDRemote": {"q_s": 0.03, "qd_s": -0.01, "f_e": 0.2, "x_m_rx": 0.004, "xd_m_rx": 0.01},
 }
-KIND = {"Real": "real", "Integer": "integer", "Enumeration": "integer", "Boolean": "boolean", "String": "string"}
+KIND = {"Real": "real", "Integer": "integer", "Boolean": "boolean", "String": "string"}
 
 
 def inputs_held(name: str) -> dict:
