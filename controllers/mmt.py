@@ -5,10 +5,8 @@ the estimate at once, so the operator feels the model, not the delayed force.
 Each site first compensates its robot (controllers/twosite.py), which leaves
     m_bar x'' = f' + f + w          m_bar = m(q) / l^2, f' the law's task-space force,
                                     f the measured interaction force (f_h, f_e), w = -d / l
-and runs a local disturbance observer on it: the paper's NDOB (32)-(33) for one robot,
-    w^ = z + L m_bar x',   z' = -L z - L (L m_bar x' + f' + f)     so that  w^' = L (w - w^),
-sampled like every law here (controllers.sampled: z advanced exactly with its forcing held).
-The delay never touches an observer: each sees only its own robot.
+and runs a local disturbance observer on it (controllers/twosite.py: the paper's NDOB for one
+robot, w^' = L (w - w^)), built into each site's force law below; the delay never touches it.
 
 remote (slave site), sample n; ~ means as received (delayed):
     tracking    f_s' = m_bar_s (K_p (x_m~ / alpha - x_s) + K_d (x_m'~ / alpha - x_s')) - f_e - w_s^
@@ -47,8 +45,7 @@ from dataclasses import dataclass
 
 from controllers.common import Scaling
 from controllers.parts import MASTER_MODEL, SLAVE_MODEL, ParameterGroup, Part, Port
-from controllers.sampled import hold_advance
-from controllers.twosite import SCALING, site_torque
+from controllers.twosite import SCALING, advance_observer, observed, observer_forcing, site_torque
 from plant.params import Checked, ParameterError, param
 from plant.robot import RobotParams, task_mass
 
@@ -99,20 +96,6 @@ class OperatorModel(Checked):
 
 
 OBSERVER = ParameterGroup(Observer, shared=True)
-
-
-def observed(obs: Observer, mass: float, z: float, xd: float) -> float:
-    """w^ = z + L m_bar x'."""
-    return z + obs.L * mass * xd
-
-
-def observer_forcing(obs: Observer, mass: float, xd: float, force: float, f: float) -> float:
-    """r in z' = -L z + r: r = -L (L m_bar x' + f' + f)."""
-    return -obs.L * (obs.L * mass * xd + force + f)
-
-
-def advance_observer(obs: Observer, z: float, forcing: float, dt: float) -> float:
-    return hold_advance((obs.L,), (z,), (forcing,), dt)[0]
 
 
 def rls_update(theta: tuple, P: tuple, phi: tuple, target: float, est: Estimator) -> tuple[tuple, tuple]:
@@ -174,9 +157,9 @@ class Local(Part):
         k, b, c = theta_r
         e_M = f_h - s.beta * (k * x / s.alpha + b * xd / s.alpha + c)
         acc = (f_rh_dot - (op.k_h + s.beta * k / s.alpha) * xd + g.k_F * e_M) / (op.b_h + s.beta * b / s.alpha)
-        w_hat = observed(self.observer, mass, z, xd)
+        w_hat = observed(self.observer.L, mass, z, xd)
         force = mass * acc - f_h - w_hat
-        forcing = observer_forcing(self.observer, mass, xd, force, f_h)
+        forcing = observer_forcing(self.observer.L, mass, xd, force, f_h)
         outputs = (site_torque(p, q_m, qd_m, f_h, force), x, xd, k, b, c, e_M, w_hat)
         return (z, forcing, theta_r), outputs
 
@@ -189,7 +172,7 @@ class Local(Part):
 
     def step(self, state, y, dt):
         z, forcing, theta_r = state
-        z = advance_observer(self.observer, z, forcing, dt)
+        z = advance_observer(self.observer.L, z, forcing, dt)
         p = self.master
         theta_r = self._rendered(theta_r, tuple(y[4:7]), p.l * y[0], p.l * y[1], dt)
         return self._sample(z, theta_r, y)
@@ -224,9 +207,9 @@ class Remote(Part):
         p, t, a = self.slave, self.tracking, self.scaling.alpha
         x, xd, mass = p.l * q_s, p.l * qd_s, task_mass(p, q_s)
         theta, P = rls_update(theta, P, (x, xd, 1.0), -f_e, self.estimator)
-        w_hat = observed(self.observer, mass, z, xd)
+        w_hat = observed(self.observer.L, mass, z, xd)
         force = mass * (t.K_p * (x_m_rx / a - x) + t.K_d * (xd_m_rx / a - xd)) - f_e - w_hat
-        forcing = observer_forcing(self.observer, mass, xd, force, f_e)
+        forcing = observer_forcing(self.observer.L, mass, xd, force, f_e)
         outputs = (site_torque(p, q_s, qd_s, f_e, force), *theta, w_hat)
         return (z, forcing, theta, P), outputs
 
@@ -239,5 +222,5 @@ class Remote(Part):
 
     def step(self, state, y, dt):
         z, forcing, theta, P = state
-        return self._sample(advance_observer(self.observer, z, forcing, dt), theta, P, y)
+        return self._sample(advance_observer(self.observer.L, z, forcing, dt), theta, P, y)
 

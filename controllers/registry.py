@@ -7,12 +7,13 @@ one module (its part classes, controllers/parts.py says what they declare) and o
 
 A central law has one part, placed at the local site by default (`--placement remote` moves
 it); a two-site law has a local part (master site) and a remote part (slave site) that talk
-only through the channel.
+only through the channel. A variant (`variant`) is another law's FMUs with some parameters set:
+`wave-dob` is `wave` with a disturbance observer at each site.
 """
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 ROLES = ("central", "local", "remote")
@@ -32,6 +33,10 @@ class LawEntry:
     # what keeps a law from being linear about its operating point (switching, passivity
     # controllers); "" for a smooth law, whose identified hybrid matrix then stands for it
     nonlinearity: str = ""
+    # a two-site law whose parts take the optional site observer (controllers.twosite, parameter L)
+    site_observers: bool = False
+    # parameter values this entry gives its parts (a variant of another entry's FMUs)
+    preset: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self):
         if (self.central is None) == (self.local is None or self.remote is None):
@@ -53,7 +58,11 @@ class LawEntry:
     def parts(self) -> dict[str, type]:
         module = importlib.import_module(self.module)
         if self.two_site:
-            return {"local": getattr(module, self.local), "remote": getattr(module, self.remote)}
+            parts = {"local": getattr(module, self.local), "remote": getattr(module, self.remote)}
+            if self.site_observers:
+                from controllers.twosite import with_site_observer
+                parts = {role: with_site_observer(cls) for role, cls in parts.items()}
+            return parts
         from controllers.parts import continuous
         law_cls, gains_cls = (getattr(module, name) for name in self.central)
         return {"central": continuous(law_cls, gains_cls)}
@@ -77,6 +86,26 @@ class LawEntry:
         return "controller_remote" if role == "remote" else "controller"
 
 
+def variant(entry: LawEntry, suffix: str, title: str, **preset: float) -> LawEntry:
+    """`entry`'s FMUs under another name, with the parameter values `preset`."""
+    return replace(entry, name=f"{entry.name}-{suffix}", title=f"{entry.title}, {title}",
+                   preset=entry.preset + tuple(preset.items()))
+
+
+# the observer's gain: the paper's NDOB gains l_1 = l_2 = 100 rad/s
+def _observed(entry: LawEntry) -> LawEntry:
+    return variant(entry, "dob", "with a disturbance observer at each site", L=100.0)
+
+
+_WAVE, _TDPA, _PD_DAMPING = (
+    LawEntry("wave", "ControllerWave", "wave-variable (scattering) teleoperation with position-drift correction",
+             "controllers.wave", local="Local", remote="Remote", site_observers=True),
+    LawEntry("tdpa", "ControllerTDPA", "position-force teleoperation with the time-domain passivity approach on "
+             "the channel", "controllers.tdpa", local="Local", remote="Remote",
+             nonlinearity="passivity controllers that switch on and off", site_observers=True),
+    LawEntry("pd-damping", "ControllerPDDamping", "delayed position-position PD with damping injection",
+             "controllers.pd_damping", local="Local", remote="Remote", site_observers=True),
+)
 LAWS = {entry.name: entry for entry in (
     LawEntry("ndob", "ControllerNDOB", "the paper's composite nonlinear controller with nonlinear disturbance "
              "observers, eq. (27)-(34)", "controllers.ndob", central=("NDOB", "NDOBGains")),
@@ -88,19 +117,15 @@ LAWS = {entry.name: entry for entry in (
              "controllers.mssmc", central=("MSSMC", "MSSMCGains"),
              nonlinearity="switching (sliding mode)"),
     LawEntry("pf-pd", "ControllerPFPD", "position-force PD: force reflection at the master, PD position tracking "
-             "at the slave", "controllers.pfpd", local="Local", remote="Remote"),
-    LawEntry("wave", "ControllerWave", "wave-variable (scattering) teleoperation with position-drift correction",
-             "controllers.wave", local="Local", remote="Remote"),
-    LawEntry("tdpa", "ControllerTDPA", "position-force teleoperation with the time-domain passivity approach on "
-             "the channel", "controllers.tdpa", local="Local", remote="Remote",
-             nonlinearity="passivity controllers that switch on and off"),
-    LawEntry("pd-damping", "ControllerPDDamping", "delayed position-position PD with damping injection",
-             "controllers.pd_damping", local="Local", remote="Remote"),
+             "at the slave", "controllers.pfpd", local="Local", remote="Remote", site_observers=True),
+    _WAVE, _TDPA, _PD_DAMPING,
     LawEntry("mmt", "ControllerMMT", "model-mediated teleoperation: the slave estimates the environment (RLS), "
              "the master renders the estimate; disturbance observers at both sites", "controllers.mmt",
              local="Local", remote="Remote", nonlinearity="online estimation (recursive least squares)"),
+    *map(_observed, (_WAVE, _TDPA, _PD_DAMPING)),
 )}
 DELAY_ROBUST = ("wave", "tdpa", "pd-damping")   # the delay-robust two-site laws
+OBSERVED = tuple(f"{name}-dob" for name in DELAY_ROBUST)   # the same with local disturbance observers
 MODEL_MEDIATED = ("mmt",)                        # two-site laws that send a model, not a force
 PAPER = ("ndob", "occ", "dc", "mssmc")   # the paper's four, in its order
 

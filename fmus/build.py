@@ -87,6 +87,8 @@ def targets(scratch: Path, fmi: int = 2) -> list[Target]:
     out = [Target(name, ROOT / "fmus" / f"{script}.py", (ROOT / "fmus" / f"{script}.py").read_text())
            for name, script in PLANT_SCRIPTS.items()]
     for entry in LAWS.values():
+        if entry.preset:     # a variant: another entry's FMUs with some parameters set
+            continue
         for role in entry.roles:
             name = entry.fmu_name(role)
             text = TEMPLATE.format(name=name, title=entry.title, role_text=ROLE_TEXT[role], law=entry.name,

@@ -311,7 +311,7 @@ def parser():
     st.add_argument("--no-progress", action="store_true")
     _execution_args(st, "out/study")
     st.set_defaults(execute=cmd_study)
-    fr = sub.add_parser("frontier", help="the seven laws up to 1 s of delay, with jitter and loss "
+    fr = sub.add_parser("frontier", help="the paper's and the delay-robust laws (with and without site observers) up to 1 s of delay, with jitter and loss "
                                          "(docs/DELAY.md with --docs)")
     fr.add_argument("--docs", action="store_true", help="also write docs/DELAY.md and its figures")
     fr.add_argument("--no-progress", action="store_true")

@@ -17,6 +17,8 @@ STYLE = {"ndob": ("proposed (NDOB)", "tab:red", "-"), "occ": ("OCC", "tab:blue",
 LAW_MARKERS = {"ndob": ("tab:red", "o"), "occ": ("tab:blue", "s"), "dc": ("tab:green", "^"), "mssmc": ("tab:purple", "v"),
                "wave": ("tab:orange", "D"), "tdpa": ("tab:brown", "P"), "pd-damping": ("tab:gray", "X"),
                "mmt": ("tab:cyan", "*")}
+# a law with observers at both sites: its law's colour, a lighter marker
+LAW_MARKERS.update({"wave-dob": ("tab:orange", "d"), "tdpa-dob": ("tab:brown", "p"), "pd-damping-dob": ("tab:gray", "x")})
 PANELS = (("(a) master position x_m [m]", "master.x"), ("(b) slave position x_s [m]", "slave.x"),
           ("(c) operator force f_h [N]", "operator.f"), ("(d) -beta f_e [N]", "minus_beta_f_e"),
           ("(e) position error e_P [m]", "e_P"), ("(f) force error e_F [N]", "e_F"))

@@ -104,6 +104,8 @@ def add_controller(data: dict, name: str, placement: str | None, problems: list[
         if role == "local":   # what the remote part takes from it must be given
             shared = [p for g in entry.parts["remote"].parameters if g.shared for p in g.names()]
             start.update({p: defaults[p] for p in shared if p in defaults and p not in start})
+        followed = {p for g in part.parameters if g.shared and role == "remote" for p in g.names()}
+        start.update({p: v for p, v in entry.preset if p in defaults and p not in followed})
         start.update(given)
         site = (placement or "local") if role == "central" else PART_SITES[role]
         components[inst] = {**components.get(inst, {}), "fmu": f"{entry.fmu_name(role)}.fmu",
