@@ -97,6 +97,12 @@ def _observed(entry: LawEntry) -> LawEntry:
     return variant(entry, "dob", "with a disturbance observer at each site", L=100.0)
 
 
+def _for_contact(entry: LawEntry) -> LawEntry:
+    from controllers.design import pd_damping_for_contact
+    return variant(entry, "contact", "gains derived for stiff contact (docs/MODEL.md 4.7), observers at both sites",
+                   L=100.0, **pd_damping_for_contact())
+
+
 _WAVE, _TDPA, _PD_DAMPING = (
     LawEntry("wave", "ControllerWave", "wave-variable (scattering) teleoperation with position-drift correction",
              "controllers.wave", local="Local", remote="Remote", site_observers=True),
@@ -123,9 +129,11 @@ LAWS = {entry.name: entry for entry in (
              "the master renders the estimate; disturbance observers at both sites", "controllers.mmt",
              local="Local", remote="Remote", nonlinearity="online estimation (recursive least squares)"),
     *map(_observed, (_WAVE, _TDPA, _PD_DAMPING)),
+    _for_contact(_PD_DAMPING),
 )}
 DELAY_ROBUST = ("wave", "tdpa", "pd-damping")   # the delay-robust two-site laws
 OBSERVED = tuple(f"{name}-dob" for name in DELAY_ROBUST)   # the same with local disturbance observers
+FOR_CONTACT = ("pd-damping-contact",)            # gains derived for stiff contact
 MODEL_MEDIATED = ("mmt",)                        # two-site laws that send a model, not a force
 PAPER = ("ndob", "occ", "dc", "mssmc")   # the paper's four, in its order
 

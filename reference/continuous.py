@@ -7,6 +7,8 @@ disturbance's slope jumps), so the solver never steps across a kink.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.integrate import solve_ivp
 
@@ -24,8 +26,10 @@ def _slave_acceleration_literal(p, q_s, qd_s, q_m, qd_m, tau, f_ext, d):
 
 
 def simulate(sys: Teleop, times: np.ndarray, breakpoints=(), rtol: float = 1e-10, atol: float = 1e-12,
-             literal_slave_coriolis: bool = False) -> np.ndarray:
-    """Rows of reference.monolithic.COLUMNS at `times` (increasing, starting at the initial time)."""
+             literal_slave_coriolis: bool = False, torques: bool = True) -> np.ndarray:
+    """Rows of reference.monolithic.COLUMNS at `times` (increasing, starting at the initial time).
+    torques=False leaves tau_m, tau_s NaN: the other columns need no evaluation of the law, which
+    at 100001 rows costs more than the integration."""
     m, s, op, env, law = sys.master, sys.slave, sys.operator, sys.environment, sys.law
 
     def measure(t, y) -> Measurements:
@@ -61,7 +65,10 @@ def simulate(sys: Teleop, times: np.ndarray, breakpoints=(), rtol: float = 1e-10
     out = np.empty((len(times), len(COLUMNS)))
     for i, (t, y) in enumerate(zip(times, states)):
         meas = measure(t, y)
-        cmd, _ = sampled.derivative(law, tuple(y[4:]), meas)
+        tau_m = tau_s = math.nan
+        if torques:
+            cmd, _ = sampled.derivative(law, tuple(y[4:]), meas)
+            tau_m, tau_s = cmd.tau_m, cmd.tau_s
         x_m, x_s = m.params.l * y[0], s.params.l * y[2]
-        out[i] = (t, x_m, x_s, meas.f_h, meas.f_e, cmd.tau_m, cmd.tau_s, x_m - sys.alpha * x_s, meas.f_h + sys.beta * meas.f_e)
+        out[i] = (t, x_m, x_s, meas.f_h, meas.f_e, tau_m, tau_s, x_m - sys.alpha * x_s, meas.f_h + sys.beta * meas.f_e)
     return out

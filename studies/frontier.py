@@ -26,13 +26,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controllers.registry import DELAY_ROBUST, LAWS, MODEL_MEDIATED, OBSERVED, PAPER  # noqa: E402
+from controllers.registry import DELAY_ROBUST, FOR_CONTACT, LAWS, MODEL_MEDIATED, OBSERVED, PAPER  # noqa: E402
 from studies.figures import LAW_MARKERS, publish  # noqa: E402
 from studies.sweep import ENERGY_TOLERANCE, Point, read_points, run_sweep  # noqa: E402
 from studies.transparency import JND  # noqa: E402
 
 CASES = (1, 2)
-CONTROLLERS = PAPER + DELAY_ROBUST + OBSERVED + MODEL_MEDIATED
+CONTROLLERS = PAPER + DELAY_ROBUST + OBSERVED + FOR_CONTACT + MODEL_MEDIATED
 DELAYS = (0.0, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3, 100e-3, 200e-3, 500e-3, 1.0)
 RANDOM_DELAY = 0.1
 # 10 ms jitter (FIFO) and Gilbert-Elliott loss: long-run 5 % (bad state 1/20 of the time, bursts of

@@ -53,7 +53,7 @@ def execute(job: Job, out: str) -> dict:
     if wants_reference:
         reply["beta"] = teleop.beta
         ref = continuous.simulate(teleop, series["time"], breakpoints=breakpoints,
-                                  literal_slave_coriolis=job.literal_slave_coriolis)
+                                  literal_slave_coriolis=job.literal_slave_coriolis, torques=False)
         reply["reference"] = {"time": ref[:, 0], "master.x": ref[:, 1], "slave.x": ref[:, 2], "operator.f": ref[:, 3],
                               "environment.f": ref[:, 4], "e_P": ref[:, 7], "e_F": ref[:, 8]}
     return reply

@@ -93,3 +93,23 @@ def test_with_observers_case_i_s_constant_disturbances_leave_no_force_error(tmp_
     assert abs(data["e_F"][-1]) < 1e-4 * abs(without)
     assert abs(data["controller.dist_hat_m"][-1] + m["d_offset"] / m["l"]) < 1e-6
     assert abs(data["controller_remote.dist_hat_s"][-1] + s["d_offset"] / s["l"]) < 1e-6
+
+
+def test_the_contact_design_holds_the_stiffest_wall_as_derived():
+    """pd-damping-contact's slave alone against Case II's wall (k_e = 20000 N/m, no b_e), the
+    master's position held at 5 mm: x_s settles at K_s / (K_s + k_e) of it (felt stiffness
+    within the JND), without overshoot (B_s critical for K_s + k_e)."""
+    from controllers.design import K_E_MAX
+    preset = dict(LAWS["pd-damping-contact"].preset)
+    part = LAWS["pd-damping"].parts["remote"].from_parameters(_read(
+        {**preset, **{f"slave_{k}": getattr(SLAVE, k) for k in ("m0", "c_q", "c_qd", "g0", "l")}}))
+    x_m, q, qd, xs = 0.005, 0.0, 0.0, []
+    state, out = part.start((q, qd, 0.0, x_m))
+    for _ in range(2000):
+        q, qd = advance(SLAVE, lambda t: 0.0, 0.0, q, qd, out[0], -K_E_MAX * SLAVE.l * q, DT, DT)
+        xs.append(SLAVE.l * q)
+        state, out = part.step(state, (q, qd, -K_E_MAX * SLAVE.l * q, x_m), DT)
+    settled = preset["K_s"] / (preset["K_s"] + K_E_MAX) * x_m
+    assert xs[-1] == pytest.approx(settled, rel=1e-6)
+    assert settled / x_m >= 1 - 0.15
+    assert max(xs) <= settled * (1 + 1e-3)
