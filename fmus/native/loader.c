@@ -143,7 +143,7 @@ typedef struct {
     fmi2CallbackFunctions mine;   /* given to pythonfmu: our logger, the rest the host's */
     Logging logging;              /* the host's loggingOn / fmi2SetDebugLogging */
     char *name;
-    void *set_real, *get_real, *messages;   /* the model's, for the fast path (see take_fast); NULL: none */
+    void *set_real, *get_real, *do_step, *messages;   /* the model's, for the fast path (take_fast); NULL: none */
     int state;                    /* State, below */
     int setup_done;               /* fmi2SetupExperiment called since instantiation or reset */
     double time;                  /* the FMU's time: the start time, then the end of the last step */
@@ -226,8 +226,12 @@ static int resolve_functions(void *library, const char *path, Text *err)
  * pythonfmu's fmi2Instantiate, and calls them itself.  Anything unusual goes through pythonfmu
  * as before: a Python exception (the call is repeated there, and pythonfmu reports it as it always
  * does: set_real and get_real have no effect beyond setting and reading the values), or a
- * message waiting in the log queue (which pythonfmu's repeated call delivers).  fmi2DoStep,
- * fmi2Reset (a new Python slave: the fast path is taken again) and the rest stay pythonfmu's. */
+ * message waiting in the log queue (which pythonfmu's repeated call delivers).  fmi2DoStep calls
+ * the slave's do_step the same way (pythonfmu's costs about 2 us more a step); a step cannot be
+ * repeated, so the messages it logged are delivered by a pythonfmu call that does nothing else
+ * (fmi2GetReal of no variables), and a Python exception, which this project's models never raise
+ * (they log and return), is answered fmi2Error with its text.  fmi2Reset (a new Python slave: the
+ * fast path is taken again) and the rest stay pythonfmu's. */
 #define FAST_ATTRIBUTE "_teleop_fmu_new_slave"
 
 static struct {
@@ -249,6 +253,9 @@ static struct {
     void *(*list_get)(void *, ssize_t);
     void *(*err_occurred)(void);
     void (*err_clear)(void);
+    void (*err_fetch)(void **, void **, void **);
+    void *(*str)(void *);
+    int (*is_true)(void *);
     void (*decref)(void *);
     void *none;
 } Py;
@@ -264,11 +271,13 @@ static int resolve_py(void)
     PY(float_from, "PyFloat_FromDouble"); PY(float_as, "PyFloat_AsDouble"); PY(call, "PyObject_CallFunctionObjArgs");
     PY(list_size, "PyList_Size"); PY(list_get, "PyList_GetItem");
     PY(err_occurred, "PyErr_Occurred"); PY(err_clear, "PyErr_Clear"); PY(decref, "Py_DecRef");
+    PY(err_fetch, "PyErr_Fetch"); PY(str, "PyObject_Str"); PY(is_true, "PyObject_IsTrue");
     PY(none, "_Py_NoneStruct");
 #undef PY
     int ok = Py.ensure && Py.release && Py.sys_get && Py.sys_set && Py.weak_get && Py.get_attr && Py.utf8 &&
              Py.tuple_new && Py.tuple_set && Py.long_from && Py.float_from && Py.float_as && Py.call &&
-             Py.list_size && Py.list_get && Py.err_occurred && Py.err_clear && Py.decref && Py.none;
+             Py.list_size && Py.list_get && Py.err_occurred && Py.err_clear && Py.decref && Py.none &&
+             Py.err_fetch && Py.str && Py.is_true;
     Py.ready = ok ? 1 : -1;
     return ok;
 }
@@ -277,8 +286,8 @@ static void decref(void *o) { if (o) Py.decref(o); }
 
 static void drop_fast(Instance *inst)
 {
-    decref(inst->set_real); decref(inst->get_real); decref(inst->messages);
-    inst->set_real = inst->get_real = inst->messages = NULL;
+    decref(inst->set_real); decref(inst->get_real); decref(inst->do_step); decref(inst->messages);
+    inst->set_real = inst->get_real = inst->do_step = inst->messages = NULL;
 }
 
 /* with the GIL: the slave just made for `inst` (FAST_ATTRIBUTE), if it is this instance's */
@@ -291,8 +300,10 @@ static void take_fast(Instance *inst)
     if (text && inst->name && strcmp(text, inst->name) == 0) {
         inst->set_real = Py.get_attr(slave, "set_real");
         inst->get_real = Py.get_attr(slave, "get_real");
+        inst->do_step = Py.get_attr(slave, "do_step");
         inst->messages = Py.get_attr(slave, "log_queue");
-        if (!inst->set_real || !inst->get_real || !inst->messages || Py.list_size(inst->messages) < 0)
+        if (!inst->set_real || !inst->get_real || !inst->do_step || !inst->messages ||
+            Py.list_size(inst->messages) < 0)
             drop_fast(inst);
     }
     decref(name);
@@ -312,7 +323,7 @@ static void refresh_fast(Instance *inst)
 
 static void release_fast(Instance *inst)
 {
-    if (!inst->set_real && !inst->get_real && !inst->messages) return;
+    if (!inst->set_real && !inst->get_real && !inst->do_step && !inst->messages) return;
     int gil = Py.ensure();
     drop_fast(inst);
     Py.release(gil);
@@ -366,6 +377,38 @@ static int fast_get_real(Instance *inst, const fmi2ValueReference vr[], size_t n
     decref(result); decref(refs);
     Py.release(gil);
     return done;
+}
+
+/* the slave's do_step(t, h): fmi2OK (done), fmi2Discard or fmi2Error (a Python exception, said) */
+static fmi2Status fast_do_step(Instance *inst, double t, double h)
+{
+    int gil = Py.ensure();
+    void *time = Py.float_from(t), *step = time ? Py.float_from(h) : NULL;
+    void *result = step ? Py.call(inst->do_step, time, step, NULL) : NULL;
+    int done = result ? Py.is_true(result) : -1;
+    char why[512] = "";
+    if (done < 0) {
+        void *type = NULL, *value = NULL, *trace = NULL;
+        Py.err_fetch(&type, &value, &trace);
+        void *text = value ? Py.str(value) : NULL;
+        const char *utf8 = text ? Py.utf8(text) : NULL;
+        snprintf(why, sizeof why, "%s", utf8 ? utf8 : "(no message)");
+        if (Py.err_occurred()) Py.err_clear();
+        decref(text); decref(type); decref(value); decref(trace);
+    }
+    int queued = Py.list_size(inst->messages) > 0;
+    decref(result); decref(step); decref(time);
+    Py.release(gil);
+    if (queued && P.GetReal) {   /* pythonfmu delivers what the step logged, as it always does */
+        fmi2ValueReference none = 0;
+        fmi2Real nothing = 0.0;
+        P.GetReal(inst->inner, &none, 0, &nothing);
+    }
+    if (done < 0) {
+        say(&inst->host, inst->name, fmi2Error, "fmi2DoStep: the model raised a Python exception: %s", why);
+        return fmi2Error;
+    }
+    return done ? fmi2OK : fmi2Discard;
 }
 
 /* ---- the resource location: FMI 2.0 gives a URI --------------------------------------------------- */
@@ -755,7 +798,8 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint
         return fmi2Error;
     }
     adopt_thread();
-    fmi2Status status = P.DoStep(inst->inner, t, h, noSetFMUStatePriorToCurrentPoint);
+    fmi2Status status = inst->do_step ? fast_do_step(inst, t, h)
+                                      : P.DoStep(inst->inner, t, h, noSetFMUStatePriorToCurrentPoint);
     if (status == fmi2OK || status == fmi2Warning) inst->time = t + h;
     return moved(inst, status, status == fmi2Discard ? STEP_FAILED : STEP_COMPLETE);
 }
@@ -820,9 +864,35 @@ FORWARD(GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[
                                    const fmi2Integer order[], fmi2Real value[]),
         (inst->inner, vr, nvr, order, value))
 FORWARD(GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *value), (inst->inner, s, value))
-FORWARD(GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *value), (inst->inner, s, value))
+/* the last successful time is the loader's (the fast doStep does not tell pythonfmu): the end of
+   the last step done; the other kinds are pythonfmu's */
+EXPORT fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    Instance *inst = instance_of(c);
+    if (!inst) return fmi2Error;
+    if (s == fmi2LastSuccessfulTime && value) {
+        *value = inst->time;
+        return fmi2OK;
+    }
+    if (!P.GetRealStatus) return missing(inst, "fmi2GetRealStatus");
+    adopt_thread();
+    return answered(inst, P.GetRealStatus(inst->inner, s, value));
+}
 FORWARD(GetIntegerStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Integer *value), (inst->inner, s, value))
-FORWARD(GetBooleanStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value), (inst->inner, s, value))
+/* fmi2Terminated is the loader's too: a step this project's models discard (a state that left
+   the finite numbers) cannot be followed by another, so the slave asks to end the simulation */
+EXPORT fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    Instance *inst = instance_of(c);
+    if (!inst) return fmi2Error;
+    if (s == fmi2Terminated && value) {
+        *value = inst->state == STEP_FAILED ? fmi2True : fmi2False;
+        return fmi2OK;
+    }
+    if (!P.GetBooleanStatus) return missing(inst, "fmi2GetBooleanStatus");
+    adopt_thread();
+    return answered(inst, P.GetBooleanStatus(inst->inner, s, value));
+}
 FORWARD(GetStringStatus, (fmi2Component c, const fmi2StatusKind s, fmi2String *value), (inst->inner, s, value))
 
 /* the fast path where it can (fast_set_real), else pythonfmu's */
