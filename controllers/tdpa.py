@@ -53,6 +53,13 @@ port takes in per forcing period in Case II (0.048 J at 10 ms, the master port 0
 the passivity controllers stay idle with it (measured: the channel holds at most 0.10 J at
 10 ms, 0.23 J at 1 s with what is in flight; with 0.002 J the master's acts on 5.6 % of the
 samples at 10 ms, and the loop converges all the same).
+
+Port energies. The passivity observers are the law's own bookkeeping (dT F v per sample, the
+reserve's dissipation counted in), reported as `observed_energy`; `port_energy` is the work the
+port's held force actually does, as for the other two-site laws (docs/MODEL.md 4.0): at the
+master F_m,k (x_m,k+1 - x_m,k), at the slave -alpha beta F_s,k (x_r,k+1 - x_r,k) = -dT P_S (the
+reference moves exactly dT v per sample). The two differ by what the zero-order hold does within
+a step and by what the reserve discards.
 """
 from __future__ import annotations
 
@@ -121,8 +128,10 @@ class Local(Part):
                Port("xd_m_tx", "m/s", "master velocity sent to the remote part"),
                Port("x_m_tx", "m", "master position sent to the remote part (drift correction)"),
                Port("E_in_tx", "J", "energy the master port has put into the channel (sent)"),
-               Port("port_energy", "J", "E_in,M - E_out,M: the master port's net energy into the channel"),
-               Port("pc_force", "N", "force the passivity controller took away from the displayed force"))
+               Port("port_energy", "J", "work of the displayed force F_m on the master's port: energy put into the "
+                    "channel there"),
+               Port("pc_force", "N", "force the passivity controller took away from the displayed force"),
+               Port("observed_energy", "J", "E_in,M - E_out,M: the master port's net energy by its passivity observer"))
     parameters = (ParameterGroup(PortDamping), RESERVE, MASTER_MODEL, SCALING)
 
     def __init__(self, damping: PortDamping, reserve: Reserve, master: RobotParams, scaling: Scaling):
@@ -132,12 +141,13 @@ class Local(Part):
     def from_parameters(cls, read):
         return cls(read(PortDamping), read(Reserve), read(RobotParams, "master_"), read(Scaling))
 
-    # state: (E_in,M, E_out,M)
-    def _sample(self, energies, y, dt):
+    # state: (E_in,M, E_out,M, work, F_m held since, x_m then)
+    def _sample(self, state, y, dt):
         q_m, qd_m, f_h, F_s_rx, E_in_rx = y
         p = self.master
-        xd = p.l * qd_m
-        e_in, e_out = energies
+        x, xd = p.l * q_m, p.l * qd_m
+        e_in, e_out, work, held, before = state
+        work += held * (x - before)
         force = wanted = self.scaling.beta * F_s_rx + self.damping.b_c * xd
         out = dt * max(-force * xd, 0.0)
         if dt > 0 and e_out + out > E_in_rx and xd != 0.0:
@@ -145,11 +155,12 @@ class Local(Part):
             force, out = -allowed / (dt * xd), allowed
         e_in += dt * max(force * xd, 0.0)
         e_out = spent(e_out + out, E_in_rx, self.reserve.reserve)
-        outputs = (site_torque(p, q_m, qd_m, f_h, -force), xd, p.l * q_m, e_in, e_in - e_out, wanted - force)
-        return (e_in, e_out), outputs
+        outputs = (site_torque(p, q_m, qd_m, f_h, -force), xd, x, e_in, work, wanted - force, e_in - e_out)
+        return (e_in, e_out, work, force, x), outputs
 
     def start(self, y):
-        return self._sample((0.0, 0.0), y, 0.0)
+        x = self.master.l * y[0]
+        return self._sample((0.0, 0.0, 0.0, 0.0, x), y, 0.0)
 
     def step(self, state, y, dt):
         return self._sample(state, y, dt)
@@ -166,9 +177,11 @@ class Remote(Part):
     outputs = (Port("tau_s", "N.m", "control torque for the slave", "slave.tau"),
                Port("F_s_tx", "N", "slave controller force sent to the local part"),
                Port("E_in_tx", "J", "energy the slave port has put into the channel (sent)"),
-               Port("port_energy", "J", "E_in,S - E_out,S: the slave port's net energy into the channel"),
+               Port("port_energy", "J", "work of the slave controller's force F_s on the reference x_r: energy put "
+                    "into the channel at the slave's port"),
                Port("x_r", "m", "the slave's position reference"),
-               Port("pc_velocity", "m/s", "velocity the passivity controller took away from the command"))
+               Port("pc_velocity", "m/s", "velocity the passivity controller took away from the command"),
+               Port("observed_energy", "J", "E_in,S - E_out,S: the slave port's net energy by its passivity observer"))
     parameters = (ParameterGroup(SlavePD), RESERVE, SLAVE_MODEL, SCALING)
 
     def __init__(self, gains: SlavePD, reserve: Reserve, slave: RobotParams, scaling: Scaling):
@@ -178,11 +191,11 @@ class Remote(Part):
     def from_parameters(cls, read):
         return cls(read(SlavePD), read(Reserve), read(RobotParams, "slave_"), read(Scaling))
 
-    # state: (E_in,S, E_out,S, x_r)
+    # state: (E_in,S, E_out,S, x_r, work)
     def _sample(self, state, y, dt):
         q_s, qd_s, f_e, xd_m_rx, x_m_rx, E_in_rx = y
         p, g, alpha = self.slave, self.gains, self.scaling.alpha
-        e_in, e_out, x_r = state
+        e_in, e_out, x_r, work = state
         x_s, xd_s = p.l * q_s, p.l * qd_s
         wanted = xd_m_rx / alpha + g.drift_gain * (x_m_rx / alpha - x_r)
         a = g.K_p * (x_r - x_s) - g.K_d * xd_s          # F_s(v) = a + c v
@@ -195,13 +208,14 @@ class Remote(Part):
         power = ab * force * v
         e_out = spent(e_out + dt * max(power, 0.0), E_in_rx, self.reserve.reserve)
         e_in += dt * max(-power, 0.0)
+        work -= dt * power
         x_r += dt * v
-        outputs = (site_torque(p, q_s, qd_s, f_e, force), force, e_in, e_in - e_out, x_r, wanted - v)
-        return (e_in, e_out, x_r), outputs
+        outputs = (site_torque(p, q_s, qd_s, f_e, force), force, e_in, work, x_r, wanted - v, e_in - e_out)
+        return (e_in, e_out, x_r, work), outputs
 
     def start(self, y):
         x_s = self.slave.l * y[0]
-        return self._sample((0.0, 0.0, x_s), y, 0.0)
+        return self._sample((0.0, 0.0, x_s, 0.0), y, 0.0)
 
     def step(self, state, y, dt):
         return self._sample(state, y, dt)

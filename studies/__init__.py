@@ -1,1 +1,2 @@
-"""Studies built on the co-simulation: the paper reproduction (and, later, sweeps)."""
+"""Studies built on the co-simulation: the paper reproduction, sweeps and stability boundaries,
+the sampling and delay study, the transparency-stability frontier, hybrid matrices."""

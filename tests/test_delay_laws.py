@@ -130,11 +130,11 @@ def _tdpa_pair(seed: int, lag: int, n: int, gains=SlavePD()):
 @pytest.mark.parametrize("lag", [1, 20, 300])
 def test_tdpa_never_lets_more_energy_out_than_came_in(lag):
     for ls, rs, e_in_m_rx, e_in_s_rx, lo, ro in _tdpa_pair(1, lag, 1500):
-        (e_in_m, e_out_m), (e_in_s, e_out_s, _) = ls, rs
+        (e_in_m, e_out_m, *_), (e_in_s, e_out_s, *_) = ls, rs
         assert e_out_s <= e_in_m_rx * (1 + 1e-12) + 1e-15       # the slave spends only what arrived
         assert e_out_m <= e_in_s_rx * (1 + 1e-12) + 1e-15
-        assert lo[4] + ro[3] >= -1e-12                           # the channel's energy
-        assert (lo[4], ro[3]) == (e_in_m - e_out_m, e_in_s - e_out_s)
+        assert lo[6] + ro[6] >= -1e-12                           # the channel's energy, as observed
+        assert (lo[6], ro[6]) == (e_in_m - e_out_m, e_in_s - e_out_s)
         # and neither keeps more unspent than its reserve
         assert e_in_m_rx - e_out_s <= RESERVE.reserve * (1 + 1e-12) and e_in_s_rx - e_out_m <= RESERVE.reserve * (1 + 1e-12)
 
@@ -158,6 +158,32 @@ def test_tdpa_observers_add_up_the_port_power():
         total_in += DT * max(p, 0.0)
         assert out[5] == 0.0                                 # no force taken away
     assert state[0] == pytest.approx(total_in, rel=1e-12)
+
+
+def test_tdpa_port_energies_are_the_work_the_held_forces_do():
+    """port_energy: F_m,k (x_m,k+1 - x_m,k) at the master (the displacement over the step, not
+    dT F x'), -alpha beta F_s,k dT v_k at the slave (its reference moves exactly that); the
+    observers' sums (observed_energy) differ from the first by the hold."""
+    damping, big = PortDamping(b_c=7.0), Reserve(reserve=1e9)
+    local, remote = TDPALocal(damping, big, ROBOT, SCALING), TDPARemote(SlavePD(), big, ROBOT, SCALING)
+    q, work_m = 0.0, 0.0
+    ls, lo = local.start((q, 0.0, 0.0, 3.0, 1e9))
+    rs, ro = remote.start((0.0, 0.0, 0.0, 0.0, 0.0, 1e9))
+    work_s = 0.0
+    for n in range(1, 60):
+        qd = 0.3 * math.sin(n / 4)
+        q_next = q + DT * (qd + 0.1 * math.cos(n))      # not dT x': the position moves otherwise
+        held = SCALING.beta * 3.0 + damping.b_c * lo[1]      # F_m of the last sample (lo[1] = x_m')
+        work_m += held * ROBOT.l * (q_next - q)
+        q = q_next
+        ls, lo = local.step(ls, (q, qd, 0.0, 3.0, 1e9), DT)
+        x_r_before = rs[2]
+        rs, ro = remote.step(rs, (0.0, 0.0, 0.0, qd * ROBOT.l, 0.0, 1e9), DT)
+        work_s -= SCALING.alpha * SCALING.beta * ro[1] * (rs[2] - x_r_before)
+        assert lo[4] == pytest.approx(work_m, rel=1e-12, abs=1e-15)
+        assert ro[3] == pytest.approx(work_s, rel=1e-12, abs=1e-15)
+    assert ro[3] == pytest.approx(ro[6], rel=1e-9)        # the slave's observer is the work (no reserve binds)
+    assert abs(lo[4] - lo[6]) > 1e-3 * abs(lo[4])        # the master's is not
 
 
 # -- PD plus damping ---------------------------------------------------------------------------------
@@ -191,12 +217,32 @@ def test_the_damping_condition_is_checked_at_initialization(tmp_path):
 @pytest.mark.parametrize("delay,channel", [(0.01, ()), (0.1, ("jitter=0.01", "loss_model=\"gilbert-elliott\"",
                                                                "ge_p_gb=0.01", "ge_p_bg=0.19", "seed=4"))])
 def test_the_passivity_based_channels_never_hold_negative_energy(tmp_path, controller, delay, channel):
+    """The energy each law's passivity argument is about: the wave channel's (its port energies
+    are its wave powers), tdpa's as its observers count it (observed_energy). tdpa's held-force
+    work (its port_energy, channel_energy) is not bound by the argument: the test below."""
     system = configure(case=2, controller=controller, delay=delay, channel=channel, t_end=6.0)
     result = run_system(system, tmp_path / "run", progress=False, plot=False)
     assert result.status == "completed", result.summary
-    energy = read_results(tmp_path / "run" / "results.csv")["channel_energy"]
+    data = read_results(tmp_path / "run" / "results.csv")
+    energy = data["channel_energy"] if controller == "wave" else \
+        data["controller.observed_energy"] + data["controller_remote.observed_energy"]
     assert energy.min() >= -1e-9 * max(1.0, energy.max())
     assert energy.max() > 1e-3          # energy did go through the channel
+
+
+def test_tdpa_s_held_force_work_can_fall_below_what_its_observers_count(tmp_path):
+    """Measured: Case II at 100 ms with jitter and loss, the work the held forces do on tdpa's
+    ports (channel_energy) falls to -1.2e-4 J within 6 s while the observed energy stays >= 0:
+    the master's observer counts dT F_m x_m' where the hold does F_m (x_m,k+1 - x_m,k)."""
+    system = configure(case=2, controller="tdpa", delay=0.1, t_end=6.0,
+                       channel=("jitter=0.01", "loss_model=\"gilbert-elliott\"", "ge_p_gb=0.01", "ge_p_bg=0.19", "seed=4"))
+    run_system(system, tmp_path / "run", progress=False, plot=False)
+    data = read_results(tmp_path / "run" / "results.csv")
+    observed = data["controller.observed_energy"] + data["controller_remote.observed_energy"]
+    assert observed.min() >= 0.0
+    assert data["channel_energy"].min() < -1e-5
+    slave = data["controller_remote.port_energy"] - data["controller_remote.observed_energy"]
+    assert slave.min() >= -1e-12       # at the slave the work is the observer's sum (the reserve only adds to it)
 
 
 def test_tdpa_with_its_port_damping_settles_in_case_ii_at_10_ms():
