@@ -1,9 +1,9 @@
 """Batches of co-simulation runs in parallel worker processes.
 
-Each run is a co-simulation of the FMUs through the orchestrator, in its own process (a fresh
-interpreter per task: pythonfmu FMUs share one interpreter per process). A run writes its
-folder (results.csv decimated to `record_every`, summary.json) and returns the summary and
-the series the studies need.
+Each run is a co-simulation of the FMUs through the orchestrator, in a worker process of
+studies.sweep.Executor (never in this one: pythonfmu FMUs share one interpreter per process).
+A run writes its folder (results.csv decimated to `record_every`, summary.json) and returns
+the summary and the series the studies need.
 """
 from __future__ import annotations
 

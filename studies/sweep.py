@@ -3,7 +3,8 @@ period, one-way delays and coupling, with a stability verdict and transparency m
 point.
 
 Execution: every point is a co-simulation of the FMUs in a worker (a local process pool by
-default, one fresh interpreter per point; or a Dask cluster with `scheduler`). Each finished
+default, whose workers are forked from a fork server that never loads an FMU, see
+worker_context; or a Dask cluster with `scheduler`). Each finished
 point is appended to points.csv at once, so an interrupted sweep loses nothing; running the
 same command again skips the points already in the file (a point is identified by the hash of
 its settings, of studies.stability.VERDICT_VERSION and of the FMUs' build stamps: a point judged
@@ -412,7 +413,6 @@ class Executor:
     def submit(self, fn, *args):
         if self.scheduler:
             return self.client.submit(fn, *args, pure=False)
-        import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
         with self._cond:
             self._cond.wait_for(lambda: self._running < self.workers)
@@ -420,8 +420,7 @@ class Executor:
                 self._cond.wait_for(lambda: self._running == 0)      # retire an idle pool only
                 if self._pool is not None:
                     self._pool.shutdown(wait=True)
-                self._pool = ProcessPoolExecutor(max_workers=self.workers,
-                                                 mp_context=multiprocessing.get_context("spawn"),
+                self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=worker_context(),
                                                  initializer=exit_with_parent, initargs=(os.getpid(),))
                 self._count, self._broken = 0, False
             self._running += 1
@@ -475,12 +474,44 @@ class Executor:
             self._pool.shutdown(cancel_futures=True)
 
 
+# what every run in a worker imports: loaded once in the fork server, so that a new worker is a
+# fork of an interpreter that has them (a spawned one spent about 1 s of CPU importing them)
+WORKER_PRELOAD = ["numpy", "fmpy", "orchestrator.run", "studies.system", "studies.runs", "studies.sweep",
+                  "studies.transparency", "reference.continuous"]
+
+
+def worker_context():
+    """Workers forked from a fork server of this process (a fresh interpreter, never this one:
+    no FMU of this process is copied into a worker), with WORKER_PRELOAD imported there."""
+    import multiprocessing
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(WORKER_PRELOAD)
+    return context
+
+
+def alive(pid: int) -> bool:
+    """Whether process `pid` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:        # no /proc: os.kill's answer stands
+        return True
+
+
 def exit_with_parent(parent: int) -> None:
-    """Worker initializer: exit as soon as `parent` is no longer this process's parent."""
+    """Worker initializer: exit as soon as `parent`, the process whose pool this worker serves,
+    has ended. (The worker's own parent is the fork server, which every worker keeps alive: it
+    holds the server's liveness pipe.)"""
     import threading
 
     def watch():
-        while os.getppid() == parent:
+        while alive(parent):
             time.sleep(PARENT_POLL)
         os._exit(1)
     threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
