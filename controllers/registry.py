@@ -92,15 +92,17 @@ def variant(entry: LawEntry, suffix: str, title: str, **preset: float) -> LawEnt
                    preset=entry.preset + tuple(preset.items()))
 
 
-# the observer's gain: the paper's NDOB gains l_1 = l_2 = 100 rad/s
+OBSERVER_GAIN = 100.0   # rad/s, the variants' site observers: the paper's NDOB gains l_1 = l_2
+
+
 def _observed(entry: LawEntry) -> LawEntry:
-    return variant(entry, "dob", "with a disturbance observer at each site", L=100.0)
+    return variant(entry, "dob", "with a disturbance observer at each site", L=OBSERVER_GAIN)
 
 
 def _for_contact(entry: LawEntry) -> LawEntry:
     from controllers.design import pd_damping_for_contact
     return variant(entry, "contact", "gains derived for stiff contact (docs/MODEL.md 4.7), observers at both sites",
-                   L=100.0, **pd_damping_for_contact())
+                   L=OBSERVER_GAIN, **pd_damping_for_contact())
 
 
 _WAVE, _TDPA, _PD_DAMPING = (
