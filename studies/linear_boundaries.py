@@ -23,7 +23,8 @@ most 49 P); at 0.1 ms many are (12.7 ms: 127 P).
 
 Parallel: with `workers` > 1 (default: every core) each round of the search evaluates `workers`
 points of the bracket at once in a process pool (the bracket shrinks by workers + 1 per round
-instead of 2); the workers are spawned interpreters, so a script that calls this must guard its
+instead of 2); the workers come from the sweeps' fork server (studies.sweep.worker_context), which
+imports the caller's main module as spawn does, so a script that calls this must guard its
 main code (`if __name__ == "__main__":`); `workers=1` runs in the caller. `find_all` runs the
 boundaries one after the other on one pool.
 
@@ -36,7 +37,6 @@ API:
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -152,13 +152,14 @@ def _evaluate(args) -> Point:
 
 
 class _Pool:
-    """Points in worker processes (spawned: a fresh interpreter each), or in this one."""
+    """Points in worker processes (studies.sweep.worker_context), or in this one."""
 
     def __init__(self, workers: int | None):
         self.workers = max(1, workers or os.cpu_count() or 1)
         self.pool = None
         if self.workers > 1:
-            self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+            from studies.sweep import worker_context
+            self.pool = ProcessPoolExecutor(self.workers, mp_context=worker_context())
 
     def map(self, jobs: list) -> list[Point]:
         if self.pool is None:

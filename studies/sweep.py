@@ -477,7 +477,7 @@ class Executor:
 # what every run in a worker imports: loaded once in the fork server, so that a new worker is a
 # fork of an interpreter that has them (a spawned one spent about 1 s of CPU importing them)
 WORKER_PRELOAD = ["numpy", "fmpy", "orchestrator.run", "studies.system", "studies.runs", "studies.sweep",
-                  "studies.transparency", "reference.continuous"]
+                  "studies.transparency", "reference.continuous", "reference.linear"]
 
 
 def worker_context():
