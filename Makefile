@@ -38,13 +38,10 @@ fmus3: $(STAMP)
 run: fmus
 	$(BIN)/teleop run --case 2 --controller ndob --out $(OUT)/case2_ndob
 
-# in parallel (pytest-xdist): one worker more than cores, since the tests also wait on child
-# processes and on the runs other workers compute (measured on 2 cores: 5m31s with 3 workers,
-# 5m52s with 2); runs several tests need are computed once per session (tests/conftest.py:
-# once, paper_runs, built_fmu)
-TEST_WORKERS ?= $(shell echo $$(( $$(nproc) + 1 )))
+# in parallel, one worker per core (pytest-xdist); runs several tests need are computed once per
+# session (tests/conftest.py: once, paper_runs, built_fmu)
 test: fmus fmus3
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --durations=15 -m "not cofmupy" tests
+	$(BIN)/python -m pytest -q -n auto --durations=15 -m "not cofmupy" tests
 
 # CoFmuPy runs the exported Case II (tests/test_cofmupy.py); it pins fmpy and pythonfmu versions
 # of its own, so it gets an environment of its own
