@@ -480,7 +480,7 @@ def algebraic_loops(system: System) -> list[str]:
             edges.setdefault((c.source, c.output), set()).add((c.target, c.input))
     warnings = []
     position = {name: i for i, name in enumerate(system.order)}
-    for group in _strongly_connected(edges):
+    for group in strongly_connected(edges):
         inside = [c for c in system.connections if c not in loop_free and (c.source, c.output) in group
                   and (c.target, c.input) in group]
         if not inside:
@@ -497,7 +497,7 @@ def algebraic_loops(system: System) -> list[str]:
     return warnings
 
 
-def _strongly_connected(edges: dict[tuple, set[tuple]]) -> list[set[tuple]]:
+def strongly_connected(edges: dict[tuple, set[tuple]]) -> list[set[tuple]]:
     """Tarjan's strongly connected components of more than one node."""
     index, low, stack, on_stack, groups = {}, {}, [], set(), []
     nodes = set(edges) | {n for targets in edges.values() for n in targets}

@@ -16,10 +16,10 @@ STYLE = {"ndob": ("proposed (NDOB)", "tab:red", "-"), "occ": ("OCC", "tab:blue",
 # colour and marker per law in the frontier's and the transparency report's figures
 LAW_MARKERS = {"ndob": ("tab:red", "o"), "occ": ("tab:blue", "s"), "dc": ("tab:green", "^"), "mssmc": ("tab:purple", "v"),
                "wave": ("tab:orange", "D"), "tdpa": ("tab:brown", "P"), "pd-damping": ("tab:gray", "X"),
-               "mmt": ("tab:cyan", "*")}
-# a law with observers at both sites: its law's colour, a lighter marker
-LAW_MARKERS.update({"wave-dob": ("tab:orange", "d"), "tdpa-dob": ("tab:brown", "p"), "pd-damping-dob": ("tab:gray", "x"),
-                    "pd-damping-contact": ("black", "h")})
+               "mmt": ("tab:cyan", "*"),
+               # a law with observers at both sites: its law's colour, a lighter marker
+               "wave-dob": ("tab:orange", "d"), "tdpa-dob": ("tab:brown", "p"), "pd-damping-dob": ("tab:gray", "x"),
+               "pd-damping-contact": ("black", "h")}
 PANELS = (("(a) master position x_m [m]", "master.x"), ("(b) slave position x_s [m]", "slave.x"),
           ("(c) operator force f_h [N]", "operator.f"), ("(d) -beta f_e [N]", "minus_beta_f_e"),
           ("(e) position error e_P [m]", "e_P"), ("(f) force error e_F [N]", "e_F"))

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from orchestrator.checks import strongly_connected
+
 from conftest import ROOT
 
 PROJECT = ("plant", "controllers", "network", "orchestrator", "studies", "reference", "fmus", "benchmarks", "tools")
@@ -74,35 +76,8 @@ def import_graph() -> dict[str, set[str]]:
 
 
 def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """The strongly connected components with more than one module (Tarjan)."""
-    index, low, stack, on_stack, out, counter = {}, {}, [], set(), [], [0]
-
-    def visit(v):
-        index[v] = low[v] = counter[0]
-        counter[0] += 1
-        stack.append(v)
-        on_stack.add(v)
-        for w in graph[v]:
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on_stack:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            component = []
-            while True:
-                w = stack.pop()
-                on_stack.discard(w)
-                component.append(w)
-                if w == v:
-                    break
-            if len(component) > 1:
-                out.append(sorted(component))
-
-    for v in sorted(graph):
-        if v not in index:
-            visit(v)
-    return out
+    """The strongly connected components with more than one module (the validator's Tarjan)."""
+    return [sorted(group) for group in strongly_connected(graph)]
 
 
 def test_no_import_cycle():
