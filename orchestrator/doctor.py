@@ -24,12 +24,17 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 MIN_PYTHON = (3, 11)        # teleop itself (pyproject.toml); the FMUs ran on 3.11 to 3.13
 PROBE_TIMEOUT = 120.0
+# fmpy validates a model description against its XML schema with lxml, whose schema parsing is
+# not safe from several threads at once (seen: "Internal error: xmlSchemaPValAttrNodeValue, the
+# given type is not a built-in type" for every FMU of a doctor run): one reader at a time
+_READING = threading.Lock()
 
 # run in the host interpreter: what it has
 HOST_PROBE = r"""
@@ -102,7 +107,8 @@ def _host(python: str, cwd: str) -> tuple[dict | None, str]:
 
 def _platform_binary(path: Path) -> tuple[bool, str]:
     from fmpy import platform, platform_tuple, read_model_description, sharedLibraryExtension
-    md = read_model_description(str(path))
+    with _READING:
+        md = read_model_description(str(path))
     identifier = md.coSimulation.modelIdentifier if md.coSimulation else None
     if identifier is None:
         return False, "not a co-simulation FMU"
