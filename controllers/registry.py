@@ -17,6 +17,8 @@ from dataclasses import dataclass, replace
 from functools import cached_property
 
 ROLES = ("central", "local", "remote")
+# the frontier's groups of laws, in its order
+FAMILIES = ("paper", "delay-robust", "observed", "for-contact", "model-mediated")
 
 
 @dataclass(frozen=True)
@@ -37,10 +39,16 @@ class LawEntry:
     site_observers: bool = False
     # parameter values this entry gives its parts (a variant of another entry's FMUs)
     preset: tuple[tuple[str, float], ...] = ()
+    # its group in the frontier (one of FAMILIES; "" for a law the frontier leaves out) and its
+    # colour and marker in the figures
+    family: str = ""
+    marker: tuple[str, str] = ("black", ".")
 
     def __post_init__(self):
         if (self.central is None) == (self.local is None or self.remote is None):
             raise ValueError(f"law {self.name!r}: expected either a central part or a local and a remote part")
+        if self.family and self.family not in FAMILIES:
+            raise ValueError(f"law {self.name!r}: family = {self.family!r}, expected one of {', '.join(FAMILIES)}")
 
     @property
     def two_site(self) -> bool:
@@ -86,58 +94,80 @@ class LawEntry:
         return "controller_remote" if role == "remote" else "controller"
 
 
-def variant(entry: LawEntry, suffix: str, title: str, **preset: float) -> LawEntry:
-    """`entry`'s FMUs under another name, with the parameter values `preset`."""
-    return replace(entry, name=f"{entry.name}-{suffix}", title=f"{entry.title}, {title}",
-                   preset=entry.preset + tuple(preset.items()))
+def variant(entry: LawEntry, suffix: str, title: str, family: str, marker: tuple[str, str],
+            **preset: float) -> LawEntry:
+    """`entry`'s FMUs under another name, in `family`, with the parameter values `preset`."""
+    return replace(entry, name=f"{entry.name}-{suffix}", title=f"{entry.title}, {title}", family=family,
+                   marker=marker, preset=entry.preset + tuple(preset.items()))
 
 
 OBSERVER_GAIN = 100.0   # rad/s, the variants' site observers: the paper's NDOB gains l_1 = l_2
 
 
-def _observed(entry: LawEntry) -> LawEntry:
-    return variant(entry, "dob", "with a disturbance observer at each site", L=OBSERVER_GAIN)
+def _observed(entry: LawEntry, marker: str) -> LawEntry:
+    """`entry` with observers at both sites, drawn in its colour with a lighter `marker`."""
+    return variant(entry, "dob", "with a disturbance observer at each site", "observed", (entry.marker[0], marker),
+                   L=OBSERVER_GAIN)
 
 
 def _for_contact(entry: LawEntry) -> LawEntry:
     from controllers.design import pd_damping_for_contact
     return variant(entry, "contact", "gains derived for stiff contact (docs/MODEL.md 4.7), observers at both sites",
-                   L=OBSERVER_GAIN, **pd_damping_for_contact())
+                   "for-contact", ("black", "h"), L=OBSERVER_GAIN, **pd_damping_for_contact())
 
 
 _WAVE, _TDPA, _PD_DAMPING = (
     LawEntry("wave", "ControllerWave", "wave-variable (scattering) teleoperation with position-drift correction",
-             "controllers.wave", local="Local", remote="Remote", site_observers=True),
+             "controllers.wave", local="Local", remote="Remote", site_observers=True, family="delay-robust",
+             marker=("tab:orange", "D")),
     LawEntry("tdpa", "ControllerTDPA", "position-force teleoperation with the time-domain passivity approach on "
              "the channel", "controllers.tdpa", local="Local", remote="Remote",
-             nonlinearity="passivity controllers that switch on and off", site_observers=True),
+             nonlinearity="passivity controllers that switch on and off", site_observers=True, family="delay-robust",
+             marker=("tab:brown", "P")),
     LawEntry("pd-damping", "ControllerPDDamping", "delayed position-position PD with damping injection",
-             "controllers.pd_damping", local="Local", remote="Remote", site_observers=True),
+             "controllers.pd_damping", local="Local", remote="Remote", site_observers=True, family="delay-robust",
+             marker=("tab:gray", "X")),
 )
+_FOUR_CHANNEL = LawEntry("four-channel", "ControllerFourChannel", "four-channel (Lawrence) teleoperation with local "
+                         "force feedback and the time-domain passivity approach on its channel",
+                         "controllers.four_channel", local="Local", remote="Remote",
+                         nonlinearity="passivity controllers that switch on and off", site_observers=True,
+                         family="delay-robust", marker=("tab:olive", "<"))
 LAWS = {entry.name: entry for entry in (
     LawEntry("ndob", "ControllerNDOB", "the paper's composite nonlinear controller with nonlinear disturbance "
-             "observers, eq. (27)-(34)", "controllers.ndob", central=("NDOB", "NDOBGains")),
+             "observers, eq. (27)-(34)", "controllers.ndob", central=("NDOB", "NDOBGains"), family="paper",
+             marker=("tab:red", "o")),
     LawEntry("occ", "ControllerOCC", "oblique coordinate control with workspace disturbance observers, eq. (10)-(14)",
-             "controllers.occ", central=("OCC", "OCCGains")),
+             "controllers.occ", central=("OCC", "OCCGains"), family="paper", marker=("tab:blue", "s")),
     LawEntry("dc", "ControllerDC", "diagonalization control with modal-space disturbance observers, eq. (18)-(21)",
-             "controllers.dc", central=("DC", "DCGains")),
+             "controllers.dc", central=("DC", "DCGains"), family="paper", marker=("tab:green", "^")),
     LawEntry("mssmc", "ControllerMSSMC", "modal-space sliding mode control, eq. (24)-(25)",
              "controllers.mssmc", central=("MSSMC", "MSSMCGains"),
-             nonlinearity="switching (sliding mode)"),
+             nonlinearity="switching (sliding mode)", family="paper", marker=("tab:purple", "v")),
     LawEntry("pf-pd", "ControllerPFPD", "position-force PD: force reflection at the master, PD position tracking "
              "at the slave", "controllers.pfpd", local="Local", remote="Remote", site_observers=True),
-    _WAVE, _TDPA, _PD_DAMPING,
+    _WAVE, _TDPA, _PD_DAMPING, _FOUR_CHANNEL,
     LawEntry("mmt", "ControllerMMT", "model-mediated teleoperation: the slave estimates the environment (RLS), "
              "the master renders the estimate; disturbance observers at both sites", "controllers.mmt",
-             local="Local", remote="Remote", nonlinearity="online estimation (recursive least squares)"),
-    *map(_observed, (_WAVE, _TDPA, _PD_DAMPING)),
+             local="Local", remote="Remote", nonlinearity="online estimation (recursive least squares)",
+             family="model-mediated", marker=("tab:cyan", "*")),
+    *(_observed(entry, marker) for entry, marker in ((_WAVE, "d"), (_TDPA, "p"), (_PD_DAMPING, "x"),
+                                                     (_FOUR_CHANNEL, ">"))),
     _for_contact(_PD_DAMPING),
 )}
-DELAY_ROBUST = ("wave", "tdpa", "pd-damping")   # the delay-robust two-site laws
-OBSERVED = tuple(f"{name}-dob" for name in DELAY_ROBUST)   # the same with local disturbance observers
-FOR_CONTACT = ("pd-damping-contact",)            # gains derived for stiff contact
-MODEL_MEDIATED = ("mmt",)                        # two-site laws that send a model, not a force
-PAPER = ("ndob", "occ", "dc", "mssmc")   # the paper's four, in its order
+
+
+def in_family(family: str) -> tuple[str, ...]:
+    """The laws of a frontier group, in the registry's order."""
+    return tuple(name for name, entry in LAWS.items() if entry.family == family)
+
+
+PAPER = in_family("paper")                    # the paper's four, in its order
+DELAY_ROBUST = in_family("delay-robust")      # two-site laws made for delay (passivity, damping)
+OBSERVED = in_family("observed")              # the same with local disturbance observers
+FOR_CONTACT = in_family("for-contact")        # gains derived for stiff contact
+MODEL_MEDIATED = in_family("model-mediated")  # two-site laws that send a model, not a force
+FRONTIER = tuple(name for family in FAMILIES for name in in_family(family))
 
 
 def law(name: str) -> LawEntry:

@@ -1,8 +1,9 @@
-"""`teleop frontier`: the transparency-stability frontier of the seven laws up to 1 s of delay,
-as docs/DELAY.md.
+"""`teleop frontier`: the transparency-stability frontier of the laws up to 1 s of delay, as
+docs/DELAY.md.
 
-For both cases, the paper's four laws and the three delay-robust ones (controllers/registry.py)
-over symmetric one-way delays DELAYS (constant), and at 100 ms with a random channel (10 ms
+For both cases, every law the registry puts in a frontier family (controllers/registry.py
+FAMILIES: the paper's four, the delay-robust ones, the same with site observers, the contact
+design, model mediation) over symmetric one-way delays DELAYS (constant), and at 100 ms with a random channel (10 ms
 jitter, 5 % Gilbert-Elliott loss): per point the stability verdict and its margin
 (studies/stability.py), the time-domain measures (RMS e_P, e_F, their delay-aware forms e_P,T,
 e_F,T, e_P as a multiple of the delay's lag bound, position drift, the channel's energy) and,
@@ -26,13 +27,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controllers.registry import DELAY_ROBUST, FOR_CONTACT, LAWS, MODEL_MEDIATED, OBSERVED, PAPER  # noqa: E402
+from controllers.registry import DELAY_ROBUST, FRONTIER, LAWS, MODEL_MEDIATED  # noqa: E402
 from studies.figures import LAW_MARKERS, publish  # noqa: E402
 from studies.sweep import ENERGY_TOLERANCE, Point, read_points, run_sweep  # noqa: E402
 from studies.transparency import JND  # noqa: E402
 
 CASES = (1, 2)
-CONTROLLERS = PAPER + DELAY_ROBUST + OBSERVED + FOR_CONTACT + MODEL_MEDIATED
+CONTROLLERS = FRONTIER
 DELAYS = (0.0, 2e-3, 5e-3, 10e-3, 20e-3, 50e-3, 100e-3, 200e-3, 500e-3, 1.0)
 RANDOM_DELAY = 0.1
 # 10 ms jitter (FIFO) and Gilbert-Elliott loss: long-run 5 % (bad state 1/20 of the time, bursts of
@@ -402,5 +403,12 @@ def findings(table, cases, controllers, delays, random) -> list[str]:
         out.append("")
     out += ["The delayed springs of pd-damping are not a passive channel (section 4.4 of docs/MODEL.md). Energy "
             "is counted from 0 at the start; in Case I the springs start stretched (x_s(0) = 0.01 m) and release "
-            "K_m e_P(0)^2 / 2 = 0.02 J once, which the per-period change no longer counts as generation.", ""]
+            "K_m e_P(0)^2 / 2 = 0.02 J once, which the per-period change no longer counts as generation.", "",
+            "The four-channel law's passivity layer lends each port a credit E_c (section 4.8 of docs/MODEL.md): "
+            "the channel never holds less than -2 E_c, but within that bound it may give up energy over several "
+            "periods, which the per-period change shows as generation. From 20 ms on in Case II the four channels "
+            "generate energy: the channel spends its credit (over the first 10-20 s at 20 ms), then the passivity "
+            "controllers act on 5-50 % of the samples and hold a bounded oscillation that does not settle onto the "
+            "forcing period (undecided or unstable by the verdict; bounded over 120 s at 20, 50 and 100 ms in the "
+            "reference loop): the layer bounds the energy, it does not make the loop converge.", ""]
     return out
