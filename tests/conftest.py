@@ -192,3 +192,16 @@ def _keep_project_modules():
         del sys.modules[k]
     sys.modules.update(saved)
     sys.path[:] = path
+
+
+# pytest-xdist hands the tests out in collection order: the longest ones first, so that the
+# workers do not end the session waiting on one of them (`--durations` names them)
+LONGEST_FIRST = ("tests/test_frontier.py", "tests/test_fresh_environment.py", "tests/test_cosim.py",
+                 "tests/test_sweep.py", "tests/test_hybrid.py", "tests/test_stability.py", "tests/test_interop.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    def rank(item):
+        path = item.nodeid.split("::")[0]
+        return LONGEST_FIRST.index(path) if path in LONGEST_FIRST else len(LONGEST_FIRST)
+    items.sort(key=rank)
