@@ -558,6 +558,101 @@ def grid_rounds(loop: Loop, period: float, constant: bool, max_grid_multiple: in
     return n_g
 
 
+def _starting_point(loop: Loop, guess, k_s: int, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """Newton's starting state (`analyse`'s `guess`) and the entries' scales: their largest
+    magnitude in the guess and in every run from it (the settling run, or one forcing period from
+    the guess), which set the difference steps and the residual."""
+    h, n_int = loop.h, loop.n_internal
+    x = loop.initial()
+    peaks = np.abs(np.concatenate([x[:n_int], [x[loop.base[c]] for c in loop.history]]))
+
+    def watch(k, u, v):
+        np.maximum(peaks, np.abs(v), out=peaks)
+
+    if isinstance(guess, str) and guess == "settle":
+        start = loop.run(0, x, k_s, observe=watch)
+        if start.diverged:
+            raise RuntimeError(f"the loop diverged before the steady state (round {start.k}, t = {start.k * h:g} s)")
+        return start.x, peaks
+    if isinstance(guess, str) and guess != "rest":
+        raise ValueError(f"guess = {guess!r}: expected 'rest', 'settle' or a state vector")
+    if not isinstance(guess, str):
+        x = np.asarray(guess, dtype=float)
+        if x.shape != (loop.size,):
+            raise ValueError(f"guess: a state of {x.shape} entries, the loop's has {loop.size}")
+    # one forcing period from the guess; an entry's scale is at most SCALE_RUN_CAP times its
+    # largest magnitude over the first eighth of it, so that a loop running away from the orbit
+    # does not inflate the scales
+    rounds, early = round(period / h), None
+
+    def watch_early(k, u, v):
+        nonlocal early
+        np.maximum(peaks, np.abs(v), out=peaks)
+        if early is None and k - k_s + 1 >= max(1, rounds // 8):
+            early = peaks.copy()
+
+    loop.run(k_s, x, rounds, observe=watch_early)
+    if early is None:                   # the run blew up in its first eighth
+        early = peaks.copy()
+    floor = SCALE_FLOOR * float(np.max(early)) if np.max(early) > 0 else 1.0
+    np.minimum(peaks, SCALE_RUN_CAP * np.maximum(early, floor), out=peaks)
+    return x, peaks
+
+
+def _shoot_refined(loop: Loop, tangent, x, guess, k_s: int, n_g: int, period: float, constant: bool,
+                   segment: float | None, tol: float, max_iterations: int) -> tuple[dict, list]:
+    """Multiple shooting on the N_g-round map, with shorter segments (a quarter each time, three
+    tries) when it does not converge. -> (the last try's result, every residual)."""
+    residuals = []
+    for refine in range(3 if not constant and segment else 1):
+        seg = segment / 4 ** refine if segment else None
+        seg_rounds = n_g if constant or not seg else max(1, min(n_g, round(seg * period / loop.h)))
+        lengths = [seg_rounds] * (n_g // seg_rounds) + ([n_g % seg_rounds] if n_g % seg_rounds else [])
+        starts = [k_s + sum(lengths[:i]) for i in range(len(lengths))]
+        shot = _shoot(loop, tangent, starts, lengths, _segment_guesses(loop, x, starts, lengths, guess), tol,
+                      max_iterations)
+        residuals += shot["residuals"]
+        if shot["converged"]:
+            break
+    if shot["best"] is None:
+        raise RuntimeError(f"the loop diverged within a shooting segment from t = {shot['diverged_at'] * loop.h:g} s")
+    return shot, residuals
+
+
+def _monodromy(sweeps) -> tuple[np.ndarray, float]:
+    """The product of the segments' monodromies, normalised as it goes: (M, log_scale) with the
+    true product M e^log_scale."""
+    if not all(np.all(np.isfinite(sw.monodromy)) for sw in sweeps):
+        raise RuntimeError("the loop diverged: its Jacobians overflow along the best iterate")
+    M, log_scale = np.eye(len(sweeps[0].monodromy)), 0.0
+    for sw in sweeps:
+        M = sw.monodromy @ M
+        top = float(np.max(np.abs(M)))
+        if top > 0 and math.isfinite(top):
+            M, log_scale = M / top, log_scale + math.log(top)
+    return M, log_scale
+
+
+def _power(log_value: float) -> float:
+    return math.exp(min(log_value, 700.0)) if log_value < 700 else math.inf
+
+
+def _multipliers(z, log_scale: float, per: float, p_g: float) -> list:
+    """The REPORTED largest multipliers of the spectrum z (sorted by modulus, of the normalised
+    monodromy), a complex pair once (its positive frequency)."""
+    shown = []
+    for value in z:
+        if len(shown) >= REPORTED:
+            break
+        if value.imag < 0 and any(abs(m.z_normalised - value.conjugate()) <= 1e-9 * max(1.0, abs(value))
+                                  for m in shown):
+            continue
+        lm = math.log(abs(value)) + log_scale if abs(value) > 0 else -math.inf
+        shown.append(Multiplier(complex(value) * _power(log_scale), _power(per * lm),
+                                float(np.angle(value)) / (2 * math.pi * p_g), lm, complex(value)))
+    return shown
+
+
 def analyse(system, period: float, settle_after: float = 0.0, tol: float = TOLERANCE,
             max_iterations: int = MAX_ITERATIONS, max_grid_multiple: int = MAX_GRID_MULTIPLE,
             method: str = "auto", guess="rest", segment: float | None = SEGMENT,
@@ -579,42 +674,7 @@ def analyse(system, period: float, settle_after: float = 0.0, tol: float = TOLER
     else:
         k_s = math.floor(settle_after / h + 1e-9) + 1   # every input periodic from this round on
     n_int = loop.n_internal
-    x = loop.initial()
-    peaks = np.abs(np.concatenate([x[:n_int], [x[loop.base[c]] for c in loop.history]]))
-
-    def watch(k, u, v):
-        np.maximum(peaks, np.abs(v), out=peaks)
-
-    # the scales of the entries (for the difference steps and the residual): their largest
-    # magnitude in the guess and in every run from it (the settling run, the sweeps)
-    if isinstance(guess, str) and guess == "settle":
-        start = loop.run(0, x, k_s, observe=watch)
-        if start.diverged:
-            raise RuntimeError(f"the loop diverged before the steady state (round {start.k}, t = {start.k * h:g} s)")
-        x = start.x
-    elif isinstance(guess, str) and guess != "rest":
-        raise ValueError(f"guess = {guess!r}: expected 'rest', 'settle' or a state vector")
-    elif not isinstance(guess, str):
-        x = np.asarray(guess, dtype=float)
-        if x.shape != (loop.size,):
-            raise ValueError(f"guess: a state of {x.shape} entries, the loop's has {loop.size}")
-    if not (isinstance(guess, str) and guess == "settle"):
-        # one forcing period from the guess; an entry's scale is at most SCALE_RUN_CAP times its
-        # largest magnitude over the first eighth of it, so that a loop running away from the
-        # orbit does not inflate the scales (they set the difference steps and the residual)
-        rounds, early = round(period / h), None
-
-        def watch(k, u, v):
-            nonlocal early
-            np.maximum(peaks, np.abs(v), out=peaks)
-            if early is None and k - k_s + 1 >= max(1, rounds // 8):
-                early = peaks.copy()
-
-        loop.run(k_s, x, rounds, observe=watch)
-        if early is None:                   # the run blew up in its first eighth
-            early = peaks.copy()
-        floor = SCALE_FLOOR * float(np.max(early)) if np.max(early) > 0 else 1.0
-        np.minimum(peaks, SCALE_RUN_CAP * np.maximum(early, floor), out=peaks)
+    x, peaks = _starting_point(loop, guess, k_s, period)
     t_settle = time.perf_counter() - started
     scales = np.empty(loop.size)
     scales[:n_int] = peaks[:n_int]
@@ -622,34 +682,13 @@ def analyse(system, period: float, settle_after: float = 0.0, tol: float = TOLER
         scales[loop.base[c]:loop.base[c] + loop.age[c] + 1] = peaks[n_int + i]
     tangent = Tangent(loop, scales, method)
     tangent.cap = SCALE_RUN_CAP * tangent.positive_scales     # for the sweeps' own peaks, entry by entry
-    # multiple shooting on the N_g-round map, with shorter segments if it does not converge
-    lengths_tried, residuals = [], []
-    for refine in range(3 if not constant and segment else 1):
-        seg = segment / 4 ** refine if segment else None
-        seg_rounds = n_g if constant or not seg else max(1, min(n_g, round(seg * period / h)))
-        lengths = [seg_rounds] * (n_g // seg_rounds) + ([n_g % seg_rounds] if n_g % seg_rounds else [])
-        starts = [k_s + sum(lengths[:i]) for i in range(len(lengths))]
-        lengths_tried.append(len(lengths))
-        shot = _shoot(loop, tangent, starts, lengths, _segment_guesses(loop, x, starts, lengths, guess), tol,
-                      max_iterations)
-        residuals += shot["residuals"]
-        if shot["converged"]:
-            break
-    if shot["best"] is None:
-        raise RuntimeError(f"the loop diverged within a shooting segment from t = {shot['diverged_at'] * h:g} s")
+    shot, residuals = _shoot_refined(loop, tangent, x, guess, k_s, n_g, period, constant, segment, tol,
+                                     max_iterations)
     rel, sweeps, ys, _ = shot["best"]
     segments = len(sweeps)
     converged, it, weight = shot["converged"], len(residuals), tangent.residual_weights()
     x_star = ys[0]
-    if not all(np.all(np.isfinite(sw.monodromy)) for sw in sweeps):
-        raise RuntimeError("the loop diverged: its Jacobians overflow along the best iterate")
-    # the product of the segments' monodromies, normalised as it goes: M_true = M e^log_scale
-    M, log_scale = np.eye(loop.size), 0.0
-    for sw in sweeps:
-        M = sw.monodromy @ M
-        top = float(np.max(np.abs(M)))
-        if top > 0 and math.isfinite(top):
-            M, log_scale = M / top, log_scale + math.log(top)
+    M, log_scale = _monodromy(sweeps)
     t_newton = time.perf_counter() - started - t_settle
     deviation = None
     if constant:
@@ -671,21 +710,10 @@ def analyse(system, period: float, settle_after: float = 0.0, tol: float = TOLER
     def log_modulus(value) -> float:
         return math.log(abs(value)) + log_scale if abs(value) > 0 else -math.inf
 
-    def power(log_value: float) -> float:
-        return math.exp(min(log_value, 700.0)) if log_value < 700 else math.inf
-
+    power = _power
     log_rho_grid = log_modulus(z[0]) if len(z) else -math.inf
     rho_grid, rho = power(log_rho_grid), power(per * log_rho_grid)
-    shown = []
-    for value in z:
-        if len(shown) >= REPORTED:
-            break
-        if value.imag < 0 and any(abs(m.z_normalised - value.conjugate()) <= 1e-9 * max(1.0, abs(value))
-                                  for m in shown):
-            continue                                   # a complex pair is shown once (positive frequency)
-        lm = log_modulus(value)
-        shown.append(Multiplier(complex(value) * power(log_scale), power(per * lm),
-                                float(np.angle(value)) / (2 * math.pi * p_g), lm, complex(value)))
+    shown = _multipliers(z, log_scale, per, p_g)
     total = time.perf_counter() - started
     return Analysis("equilibrium" if constant else "periodic orbit", period, p_g, n_g, rho, rho_grid,
                     power(log_rho_grid / n_g), log_rho_grid / p_g, shown, rel, residuals,
