@@ -134,7 +134,7 @@ def sweep_throughput(n_points: int = 8) -> dict:
     """Points per minute of a small sweep with 1 worker and with all cores (same points)."""
     import os
     from studies.sweep import grid, run_sweep
-    points = grid((1,), ("ndob", "occ", "dc", "mssmc"), delays=tuple(i * 1e-3 for i in range(n_points // 4)))
+    points = grid(case=(1,), controller=("ndob", "occ", "dc", "mssmc"), delay=tuple(i * 1e-3 for i in range(n_points // 4)))
     result = {"points": len(points), "cores": os.cpu_count()}
     for label, workers in (("1 worker", 1), ("all cores", os.cpu_count())):
         with tempfile.TemporaryDirectory() as out:

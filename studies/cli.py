@@ -95,14 +95,15 @@ def _list(kind):
     return parse
 
 
-GRID_KEYS = {"case": int, "controller": str, "step": float, "controller_step": float, "delay": float,
-             "delay_fwd": float, "delay_bwd": float, "coupling": str}
+# the sweep's options beyond a comma-separated list of values (studies.sweep.DIMENSIONS)
+GRID_HELP = {"controller_step": "'base': the step", "delay": "symmetric one-way delays [s]"}
 
 
 def _grid(args):
     """The sweep grid: a TOML file's lists, overridden by the command line's."""
     from orchestrator.system import InvalidSystem
-    from studies.sweep import grid
+    from studies.sweep import dimension_types, grid
+    keys = dimension_types()
     settings = {}
     if args.grid:
         import tomllib
@@ -110,13 +111,13 @@ def _grid(args):
             data = tomllib.loads(Path(args.grid).read_text())
         except (OSError, tomllib.TOMLDecodeError) as err:
             raise InvalidSystem([f"grid file {args.grid}: {err}"]) from None
-        unknown = sorted(set(data) - set(GRID_KEYS) - {"t_end"})
+        unknown = sorted(set(data) - set(keys) - {"t_end"})
         if unknown:
             raise InvalidSystem([f"grid file {args.grid}: unknown keys {', '.join(unknown)} "
-                                 f"(expected {', '.join(GRID_KEYS)}, t_end)"])
+                                 f"(expected {', '.join(keys)}, t_end)"])
         settings = {k: tuple(v) if isinstance(v, list) else (v,) for k, v in data.items() if k != "t_end"}
         settings["t_end"] = data.get("t_end")
-    for key in GRID_KEYS:
+    for key in keys:
         if getattr(args, key) is not None:
             settings[key] = getattr(args, key)
     if args.t_end is not None:
@@ -132,10 +133,7 @@ def _grid(args):
             problems.append(f"controller = {k!r}: expected one of {', '.join(tuple(LAWS))}")
     if problems:
         raise InvalidSystem(problems)
-    return grid(settings.get("case", (1,)), settings.get("controller", ("ndob",)), settings.get("step", (1e-3,)),
-                settings.get("controller_step", (None,)), settings.get("delay"), settings.get("delay_fwd", (0.0,)),
-                settings.get("delay_bwd", (0.0,)), settings.get("coupling", ("gauss-seidel",)),
-                settings.get("t_end"))
+    return grid(t_end=settings.pop("t_end", None), **settings)
 
 
 def cmd_sweep(args) -> int:
@@ -279,16 +277,11 @@ def parser():
     lst.add_argument("--fmu-dir")
     lst.set_defaults(execute=cmd_list)
     sw = sub.add_parser("sweep", help="grid of co-simulations: stability and transparency per point")
-    sw.add_argument("grid", nargs="?", help="TOML file with lists: case, controller, step, controller_step, delay, "
-                                            "delay_fwd, delay_bwd, coupling (and t_end)")
-    sw.add_argument("--case", type=_list(int))
-    sw.add_argument("--controller", type=_list(str))
-    sw.add_argument("--step", type=_list(float))
-    sw.add_argument("--controller-step", dest="controller_step", type=_list(float), help="'base': the step")
-    sw.add_argument("--delay", type=_list(float), help="symmetric one-way delays [s]")
-    sw.add_argument("--delay-fwd", dest="delay_fwd", type=_list(float))
-    sw.add_argument("--delay-bwd", dest="delay_bwd", type=_list(float))
-    sw.add_argument("--coupling", type=_list(str))
+    from studies.sweep import dimension_types
+    dimensions = dimension_types()
+    sw.add_argument("grid", nargs="?", help=f"TOML file with lists: {', '.join(dimensions)} (and t_end)")
+    for name, kind in dimensions.items():
+        sw.add_argument("--" + name.replace("_", "-"), dest=name, type=_list(kind), help=GRID_HELP.get(name))
     sw.add_argument("--t-end", type=float, help="stop time of the metrics window (default: 8 s Case I, 12 s Case "
                                                 "II); a run goes on until the stability verdict decides")
     sw.add_argument("--max-points", type=_count("points"), default=MAX_POINTS, metavar="N",

@@ -22,7 +22,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from orchestrator import jsonio
@@ -30,7 +30,12 @@ from orchestrator.system import tidy
 from studies.stability import VERDICT_VERSION
 from studies.system import DEFAULT_FMU_DIR, case_constants
 
-COLUMNS = ("case", "controller", "step", "controller_step", "delay_fwd", "delay_bwd", "coupling", "channel",
+# the grid's dimensions: the Point fields a sweep varies, named alike as command-line options,
+# grid-file keys, grid() keywords and the first columns of points.csv; and the symmetric delay,
+# which sets delay_fwd = delay_bwd
+DIMENSIONS = ("case", "controller", "step", "controller_step", "delay_fwd", "delay_bwd", "coupling")
+SYMMETRIC_DELAY = "delay"
+COLUMNS = DIMENSIONS + ("channel",
            "stable", "verdict", "factor", "factor_sigma", "rate", "needed_s", "simulated_s", "diverged",
            "rms_eP", "rms_eF", "max_abs_eP", "max_abs_eF", "final_abs_eP", "final_abs_eF", "reason",
            "factor_eP", "factor_eF", "transparency_error", "transparency_error_magnitude",
@@ -87,13 +92,33 @@ class Point:
         return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def grid(cases=(1,), controllers=("ndob",), steps=(1e-3,), controller_steps=(None,), delays=None,
-         delays_fwd=(0.0,), delays_bwd=(0.0,), couplings=("gauss-seidel",), t_end=None, excite=False) -> list[Point]:
-    """The Cartesian product of the settings; `delays` (symmetric) replaces fwd x bwd pairs."""
-    pairs = [(d, d) for d in delays] if delays is not None else list(itertools.product(delays_fwd, delays_bwd))
+# what a grid takes for a dimension it is not given: Point's defaults, and Case I with the
+# paper's controller
+GRID_DEFAULTS = {"case": 1, "controller": "ndob"}
+
+
+def dimension_types() -> dict[str, type]:
+    """Each dimension's value type, from Point's annotations ("float | None": a float, or None
+    for the base step), and the symmetric delay's."""
+    types = {f.name: {"int": int, "str": str}.get(f.type, float) for f in fields(Point) if f.name in DIMENSIONS}
+    return {**types, SYMMETRIC_DELAY: float}
+
+
+def grid(t_end: float | None = None, excite: bool = False, **values) -> list[Point]:
+    """The Cartesian product of the dimensions' values (keywords DIMENSIONS, each a sequence; one
+    not given takes its default); `delay` (symmetric) replaces the delay_fwd x delay_bwd pairs."""
+    unknown = set(values) - set(DIMENSIONS) - {SYMMETRIC_DELAY}
+    if unknown:
+        raise TypeError(f"grid(): unknown dimensions {', '.join(sorted(unknown))} (expected {', '.join(DIMENSIONS)}, "
+                        f"{SYMMETRIC_DELAY})")
+    defaults = {**{f.name: f.default for f in fields(Point) if f.name in DIMENSIONS}, **GRID_DEFAULTS}
+    axes = {name: tuple(values[name]) if values.get(name) is not None else (defaults[name],) for name in DIMENSIONS}
+    symmetric = values.get(SYMMETRIC_DELAY)
+    pairs = [(d, d) for d in symmetric] if symmetric is not None else \
+        list(itertools.product(axes["delay_fwd"], axes["delay_bwd"]))
     return [Point(c, k, h, hc, f, b, cp, t_end, excite)
-            for c, k, h, hc, (f, b), cp in itertools.product(cases, controllers, steps, controller_steps, pairs,
-                                                              couplings)]
+            for c, k, h, hc, (f, b), cp in itertools.product(axes["case"], axes["controller"], axes["step"],
+                                                              axes["controller_step"], pairs, axes["coupling"])]
 
 
 # -- excitation for frequency-domain transparency ------------------------------------------------

@@ -55,7 +55,7 @@ def test_its_steady_state_is_what_its_equations_say(tmp_path):
 
 
 def test_it_runs_in_a_sweep_with_delays(tmp_path):
-    points = grid((1,), ("pf-pd",), delays=(0.0, 0.01, 0.05), t_end=8.0)
+    points = grid(case=(1,), controller=("pf-pd",), delay=(0.0, 0.01, 0.05), t_end=8.0)
     rows = {float(r["delay_fwd"]): r for r in run_sweep(points, tmp_path, workers=2, progress=False)}
     assert sorted(rows) == [0.0, 0.01, 0.05]
     assert all(r["status"] in ("completed", "diverged", "discarded") and r["controller"] == "pf-pd"

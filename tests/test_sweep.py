@@ -44,9 +44,9 @@ def rows_of(path):
 
 
 def test_grid_is_the_product_and_symmetric_delays_pair_up():
-    pts = grid((1, 2), ("ndob", "occ"), (1e-3, 5e-4), delays=(0.0, 2e-3))
+    pts = grid(case=(1, 2), controller=("ndob", "occ"), step=(1e-3, 5e-4), delay=(0.0, 2e-3))
     assert len(pts) == 16 and all(p.delay_fwd == p.delay_bwd for p in pts)
-    pts = grid((1,), ("ndob",), delays_fwd=(0.0, 1e-3), delays_bwd=(0.0, 2e-3, 3e-3))
+    pts = grid(case=(1,), controller=("ndob",), delay_fwd=(0.0, 1e-3), delay_bwd=(0.0, 2e-3, 3e-3))
     assert {(p.delay_fwd, p.delay_bwd) for p in pts} == {(f, b) for f in (0.0, 1e-3) for b in (0.0, 2e-3, 3e-3)}
     assert len({p.key for p in pts}) == len(pts)
 
