@@ -270,7 +270,9 @@ def markdown(table, cases, controllers, delays, random, figures, n_points, jnd: 
         "energy held by the channel over the last forcing period (two-site laws: the work both ends' held "
         "forces did on their ports; negative: the channel generates that much energy every period, flagged !, "
         f"unless it lies above -{ENERGY_TOLERANCE:g} max(1 J, largest |energy|): round-off). Central laws have "
-        "no channel port: n/a. **absolute stability**: Llewellyn's frequency conditions (Re h11 >= 0, "
+        "no channel port: n/a. **passivity controllers acting**: the share of the samples in the metrics "
+        "window at which a passivity controller (tdpa, four-channel) takes force or velocity away; n/a for "
+        "the laws without. **absolute stability**: Llewellyn's frequency conditions (Re h11 >= 0, "
         "Re h22 >= 0, eta >= 1 over the excited band) on the hybrid matrix identified from the point's "
         "excited run and a second one excited at the environment (docs/MODEL.md, section on transparency; "
         "the pole conditions are not checked); n/a for the laws that are not linear about their operating "
@@ -285,8 +287,9 @@ def markdown(table, cases, controllers, delays, random, figures, n_points, jnd: 
         lines += [f"## Case {case}", "",
                   "| controller | one-way delay | verdict (factor) | RMS e_P [m] | e_P / lag | RMS e_P,T [m] | "
                   "RMS e_F [N] | RMS e_F,T [N] | drift [m] | felt m [kg] | felt B [N s/m] (ratio) | "
-                  "felt K [N/m] (ratio) | perceptual | absolute stability | energy per period [J] |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "felt K [N/m] (ratio) | perceptual | absolute stability | energy per period [J] | "
+                  "passivity controllers acting |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for ctrl in controllers:
             settings = [(d, False) for d in delays] + ([(RANDOM_DELAY, True)] if random else [])
             for d, rnd in settings:
@@ -300,10 +303,15 @@ def markdown(table, cases, controllers, delays, random, figures, n_points, jnd: 
                              f"{_cell(row, 'eP_over_lag')} | {_cell(row, 'rms_eP_T')} | {_cell(row, 'rms_eF')} | "
                              f"{_cell(row, 'rms_eF_T')} | {_cell(row, 'drift')} | " + " | ".join(felt) +
                              f" | {_absolute_cell(ctrl, None if rnd else absolute.get((case, ctrl, d)))} "
-                             f"| {energy or 'n/a'} |")
+                             f"| {energy or 'n/a'} | {_share(row)} |")
         lines += ["", f"![time plots case {case}]({figures[case].name if len(figures) > case else ''})", ""]
     lines += findings(table, cases, controllers, delays, random)
     return "\n".join(lines) + "\n"
+
+
+def _share(row: dict) -> str:
+    share = _f(row.get("pc_share"))
+    return "n/a" if not math.isfinite(share) else f"{share:.1%}"
 
 
 def _absolute_cell(controller: str, verdict: dict | None) -> str:

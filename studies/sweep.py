@@ -42,13 +42,14 @@ COLUMNS = DIMENSIONS + ("channel",
            "felt_m", "felt_B", "felt_K", "felt_sigma_m", "felt_sigma_B", "felt_sigma_K", "felt_residual",
            "ideal_B", "ideal_K", "felt_B_ratio", "felt_K_ratio", "perceptual_error",
            "rms_eP_T", "rms_eF_T", "lag_bound", "eP_over_lag", "drift", "energy_min", "energy_max", "energy_final",
-           "energy_per_period", "energy_generated", "t_end", "excite",
+           "energy_per_period", "energy_generated", "pc_share", "t_end", "excite",
            "status", "error", "wall_time_s", "key")
 # the row's measures; a cached point measured by an earlier version is run again
 # (2: felt impedance, perceptual error, delay-aware errors and the lag bound; 3: energy per
 # forcing period; 4: Z_t with the steps' mean velocity, studies.transparency.held_ports; 5: the
-# hybrid matrix's operator column in the spectra)
-MEASURES_VERSION = 5
+# hybrid matrix's operator column in the spectra; 6: the share of samples the passivity
+# controllers act on)
+MEASURES_VERSION = 6
 # the verdict's cap: a point still undecided at this simulated time is reported undecided
 CAP_S = 120.0
 
@@ -203,7 +204,8 @@ def _simulate(point: Point) -> dict:
     first = point.stop_time
     cap = first if point.excite else max(first, CAP_S)
     system = point_system(point)
-    keep = KEEP + (("channel_energy",) if "channel_energy" in system.signals else ())
+    passivity = _passivity_outputs(system)
+    keep = KEEP + (("channel_energy",) if "channel_energy" in system.signals else ()) + passivity
     run = Simulation(system, None, progress=False, plot=False, keep=keep)
     if run.refused is not None:         # a start value the model refuses: the point can never run
         raise run.abandon()
@@ -237,6 +239,8 @@ def _simulate(point: Point) -> dict:
     row.update(diverged=bool(s["diverged"]), status=result.status, error="", simulated_s=run.time)
     if not point.excite:
         row.update(_time_measures(data, constants, first))
+        if passivity:
+            row["pc_share"] = passivity_share(data, passivity, first)
         ctrl = system.component("controller").start
         row.update(delay_aware_errors(data, first, point.delay_fwd, point.delay_bwd, point.step, ctrl["alpha"],
                                       ctrl["beta"]))
@@ -256,6 +260,25 @@ def _simulate(point: Point) -> dict:
         ports = ident.pop("ports")
         row["_spectra"] = {**ident, **{f"port_{k}": v for k, v in ports.items()}}
     return row
+
+
+def _passivity_outputs(system) -> tuple[str, ...]:
+    """The recorded outputs by which a law's passivity controllers report what they took away
+    (`pc_force`, `pc_velocity` of tdpa and four-channel)."""
+    from orchestrator.checks import recorded_variables
+    return tuple(name for name in recorded_variables(system) if name.split(".")[-1] in ("pc_force", "pc_velocity"))
+
+
+def passivity_share(data: dict, names: tuple[str, ...], window_end: float) -> float:
+    """The share of the samples in (0, window_end] at which some passivity controller acts (one
+    of `names` is not 0)."""
+    import numpy as np
+    t = np.asarray(data["time"])
+    window = (t > 0) & (t <= window_end + 1e-9)
+    acting = np.zeros(int(np.count_nonzero(window)), dtype=bool)
+    for name in names:
+        acting |= np.asarray(data[name])[window] != 0.0
+    return float(np.mean(acting)) if len(acting) else 0.0
 
 
 ENERGY_TOLERANCE = 1e-9   # of the largest |energy|: below this a negative channel energy is round-off
@@ -381,6 +404,15 @@ class PointStore:
         self.path = self.out / "points.csv"
         self.rows = {row["key"]: row for row in read_points(self.path)}
         self._lock = threading.Lock()
+        if self.path.exists() and _header(self.path) != list(COLUMNS):
+            # written by a version with other columns: rewritten with these, what it lacks empty,
+            # so that the rows appended below line up with the header (whole or not at all)
+            partial = self.path.with_suffix(".csv.partial")
+            with open(partial, "w", newline="") as handle:
+                writer = csv.DictWriter(handle, fieldnames=COLUMNS, extrasaction="ignore")
+                writer.writeheader()
+                writer.writerows(self.rows.values())
+            os.replace(partial, self.path)
         fresh = not self.path.exists()
         self._handle = open(self.path, "a", newline="")
         self._writer = csv.DictWriter(self._handle, fieldnames=COLUMNS, extrasaction="ignore")
@@ -596,6 +628,11 @@ REFUSED = "InvalidSystem: invalid system:"
 def _label(p: Point) -> str:
     return f"case {p.case} {p.controller} step {p.step!r} delay {p.delay_fwd!r}/{p.delay_bwd!r}" + \
         (f" {' '.join(p.sets)}" if p.sets else "")
+
+
+def _header(path: Path) -> list[str]:
+    with open(path, newline="") as handle:
+        return next(csv.reader(handle), [])
 
 
 def read_points(path: Path) -> list[dict]:

@@ -207,3 +207,36 @@ def test_one_sweep_per_output_folder_at_a_time(tmp_path):
     first.close()
     PointStore(tmp_path).close()
     PointStore(tmp_path / "other").close()     # its holder died: the lock went with it
+
+
+def test_a_points_file_with_other_columns_is_rewritten_with_these(tmp_path):
+    """A folder from a version with fewer columns: its rows are kept and the new rows line up
+    with the header (appended under the old header, every cell after the new column would shift)."""
+    from studies.sweep import PointStore
+    old = [c for c in COLUMNS if c != "pc_share"]
+    with open(tmp_path / "points.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=old)
+        writer.writeheader()
+        writer.writerow({**{c: "" for c in old}, "case": "1", "controller": "ndob", "status": "completed", "key": "a"})
+    store = PointStore(tmp_path)
+    store.add({"case": 2, "controller": "tdpa", "pc_share": 0.25, "status": "completed", "key": "b"})
+    rows = {r["key"]: r for r in store.close()}
+    assert list(rows["b"]) == list(COLUMNS)
+    assert rows["a"]["controller"] == "ndob" and rows["a"]["status"] == "completed" and rows["a"]["pc_share"] == ""
+    assert rows["b"]["pc_share"] == "0.25" and rows["b"]["status"] == "completed"
+
+
+def test_the_passivity_share_is_small_where_tdpa_s_port_damping_covers_the_delay_and_large_where_not():
+    """tdpa in Case II (controllers/tdpa.py): with b_c = 10 N s/m its passivity controllers are
+    idle once the motion repeats at 10 ms, and act on most samples at 100 ms (docs/MODEL.md 4.7:
+    the damping that would keep them idle there is 750 N s/m). Counted on the reference loop's
+    outputs over 12 s, as the sweep counts them on the co-simulation's (measured: 5.0 % and 94.5 %)."""
+    from reference.loop import Loop
+    from studies.sweep import passivity_share
+    from studies.system import configure
+    names = ("controller.pc_force", "controller_remote.pc_velocity")
+    share = {}
+    for d in (0.01, 0.1):
+        run = Loop(configure(case=2, controller="tdpa", t_end=12.0, delay_fwd=d, delay_bwd=d)).simulate()
+        share[d] = passivity_share(run, names, 12.0)
+    assert share[0.01] < 0.10 < 0.5 < share[0.1]
