@@ -346,64 +346,12 @@ class Tangent:
     def sweeps(self, segments: list, monodromy: bool = True) -> list[Sweep]:
         """sweep() of every segment (k0, x0, rounds); the Jacobians of all their rounds are
         evaluated together, CHUNK_ROUNDS at a time (fewer, larger array calls)."""
-        loop = self.loop
-        N, n_int, L = loop.size, loop.n_internal, loop.period
-        small = N <= TREE_SIZE
-        state = []
-        for k0, x0, rounds in segments:
-            X = None
-            if monodromy and small:
-                X = np.eye(N)                  # small: the rounds' lifted Jacobians multiplied out
-            elif monodromy:
-                # large (long delay lines): X's rows in ring order, the row of entry (c, j) at offset
-                # m = k - k0 being base_c + (m - j) % size_c, so that a shift costs nothing
-                X = np.zeros((N, N))
-                X[np.arange(n_int), np.arange(n_int)] = 1.0
-                for c in loop.history:
-                    b, size = loop.base[c], loop.age[c] + 1
-                    for j in range(size):
-                        X[b + (-j) % size, b + j] = 1.0
-            state.append({"k0": k0, "x0": np.asarray(x0, dtype=float), "x": np.asarray(x0, dtype=float), "k": k0,
-                          "end": k0 + rounds, "X": X, "diverged": False})
+        small = self.loop.size <= TREE_SIZE
+        state = [{"k0": k0, "x0": np.asarray(x0, dtype=float), "x": np.asarray(x0, dtype=float), "k": k0,
+                  "end": k0 + rounds, "X": self._identity(small) if monodromy else None, "diverged": False}
+                 for k0, x0, rounds in segments]
         totals = {"worst": 0.0, "method": "vectorised"}
         batch: list = []
-
-        def flush():
-            if not batch:
-                return
-            K = np.array([kk for _, ks, _, _ in batch for kk in ks], dtype=np.int64)
-            us = [u for _, _, part, _ in batch for u in part]
-            vs = [v for _, _, _, part in batch for v in part]
-            group = np.array([self.phase[p]["group"] for p in range(L)])[K % L]
-            if self.autonomous is None:
-                first = {int(K[i] % L): i for i in range(len(K) - 1, -1, -1)}
-                self.find_autonomous({p: (int(K[i]), us[i]) for p, i in first.items()})
-            Js = [None] * len(K)
-            for g in np.unique(group):
-                idx = np.nonzero(group == g)[0]
-                J, w, how = self.jacobians(int(g), K[idx], np.array([us[i] for i in idx], dtype=float),
-                                           np.array([vs[i] for i in idx], dtype=float))
-                totals["worst"] = max(totals["worst"], w)
-                if how == "scalar":
-                    totals["method"] = "scalar"
-                for i, t in enumerate(idx):
-                    Js[t] = J[i]
-            at = 0
-            for si, ks, _, _ in batch:
-                st, part, Kp = state[si], Js[at:at + len(ks)], K[at:at + len(ks)]
-                at += len(ks)
-                if small:
-                    st["X"] = _product(self._lifted(Kp, part)) @ st["X"]
-                    continue
-                X, m = st["X"], Kp - st["k0"]
-                for t in range(len(ks)):
-                    ph = self.phase[int(Kp[t]) % L]
-                    rows = np.concatenate([np.arange(n_int), ph["rb"] + (m[t] - ph["rj"]) % ph["rs"]])
-                    new = part[t] @ X[rows]
-                    X[:n_int] = new[:n_int]
-                    X[self.wb + (m[t] + 1) % self.ws] = new[n_int:]
-            batch.clear()
-
         count = 0
         observed = []
         for si, st in enumerate(state):
@@ -411,7 +359,7 @@ class Tangent:
                 n = min(CHUNK_ROUNDS, st["end"] - st["k"])
                 ks, us, vs = [], [], []
                 observe = (lambda kk, u, v: (ks.append(kk), us.append(u), vs.append(v))) if monodromy else None
-                run = loop.run(st["k"], st["x"], n, observe=observe)
+                run = self.loop.run(st["k"], st["x"], n, observe=observe)
                 if run.diverged:
                     st["diverged"] = True
                     break
@@ -422,27 +370,83 @@ class Tangent:
                     batch.append((si, ks, us, vs))
                     count += n
                     if count >= CHUNK_ROUNDS:
-                        flush()
+                        self._multiply(batch, state, totals, small)
                         count = 0
-        flush()
+        self._multiply(batch, state, totals, small)
         if observed:     # the scales for the next sweeps
             self._observed(observed)
-        out = []
-        for st in state:
-            M = None
-            if monodromy and not st["diverged"]:
-                M = st["X"]
-                if not small:
-                    X, m = st["X"], st["k"] - st["k0"]
-                    M = np.empty_like(X)
-                    M[:n_int] = X[:n_int]
-                    for c in loop.history:
-                        b, size = loop.base[c], loop.age[c] + 1
-                        for j in range(size):
-                            M[b + j] = X[b + (m - j) % size]
-            out.append(Sweep(st["k0"], st["x0"], st["x"], M, st["diverged"], st["k"] - st["k0"], totals["worst"],
-                             totals["method"]))
-        return out
+        return [Sweep(st["k0"], st["x0"], st["x"],
+                      self._in_order(st, small) if monodromy and not st["diverged"] else None, st["diverged"],
+                      st["k"] - st["k0"], totals["worst"], totals["method"]) for st in state]
+
+    def _identity(self, small: bool) -> np.ndarray:
+        """The tangent a sweep starts from. Small: I (the rounds' lifted Jacobians multiplied
+        out). Large (long delay lines): X's rows in ring order, the row of entry (c, j) at offset
+        m = k - k0 being base_c + (m - j) % size_c, so that a shift costs nothing."""
+        loop = self.loop
+        N, n_int = loop.size, loop.n_internal
+        if small:
+            return np.eye(N)
+        X = np.zeros((N, N))
+        X[np.arange(n_int), np.arange(n_int)] = 1.0
+        for c in loop.history:
+            b, size = loop.base[c], loop.age[c] + 1
+            for j in range(size):
+                X[b + (-j) % size, b + j] = 1.0
+        return X
+
+    def _multiply(self, batch: list, state: list, totals: dict, small: bool) -> None:
+        """The Jacobians of the batch's rounds (segment index, rounds, inputs, outputs), evaluated
+        together by group, multiplied into their segments' tangents; the batch is emptied."""
+        if not batch:
+            return
+        L, n_int = self.loop.period, self.loop.n_internal
+        K = np.array([kk for _, ks, _, _ in batch for kk in ks], dtype=np.int64)
+        us = [u for _, _, part, _ in batch for u in part]
+        vs = [v for _, _, _, part in batch for v in part]
+        group = np.array([self.phase[p]["group"] for p in range(L)])[K % L]
+        if self.autonomous is None:
+            first = {int(K[i] % L): i for i in range(len(K) - 1, -1, -1)}
+            self.find_autonomous({p: (int(K[i]), us[i]) for p, i in first.items()})
+        Js = [None] * len(K)
+        for g in np.unique(group):
+            idx = np.nonzero(group == g)[0]
+            J, w, how = self.jacobians(int(g), K[idx], np.array([us[i] for i in idx], dtype=float),
+                                       np.array([vs[i] for i in idx], dtype=float))
+            totals["worst"] = max(totals["worst"], w)
+            if how == "scalar":
+                totals["method"] = "scalar"
+            for i, t in enumerate(idx):
+                Js[t] = J[i]
+        at = 0
+        for si, ks, _, _ in batch:
+            st, part, Kp = state[si], Js[at:at + len(ks)], K[at:at + len(ks)]
+            at += len(ks)
+            if small:
+                st["X"] = _product(self._lifted(Kp, part)) @ st["X"]
+                continue
+            X, m = st["X"], Kp - st["k0"]
+            for t in range(len(ks)):
+                ph = self.phase[int(Kp[t]) % L]
+                rows = np.concatenate([np.arange(n_int), ph["rb"] + (m[t] - ph["rj"]) % ph["rs"]])
+                new = part[t] @ X[rows]
+                X[:n_int] = new[:n_int]
+                X[self.wb + (m[t] + 1) % self.ws] = new[n_int:]
+        batch.clear()
+
+    def _in_order(self, st: dict, small: bool) -> np.ndarray:
+        """A segment's monodromy with its rows back in the state's order (large: from the ring)."""
+        if small:
+            return st["X"]
+        loop = self.loop
+        X, m = st["X"], st["k"] - st["k0"]
+        M = np.empty_like(X)
+        M[:loop.n_internal] = X[:loop.n_internal]
+        for c in loop.history:
+            b, size = loop.base[c], loop.age[c] + 1
+            for j in range(size):
+                M[b + j] = X[b + (m - j) % size]
+        return M
 
 
 def _closure(D: np.ndarray, start: list) -> np.ndarray:
