@@ -375,6 +375,26 @@ def load_ssp(path: Path) -> tuple[dict, list[str]]:
     ssd_path = _ssd_file(path)
     base = ssd_path.parent
     problems: list[str] = []
+    root = _ssd_root(ssd_path, problems)
+    system = root.find("ssd:System", NS)
+    if system is None:
+        raise InvalidSystem(problems + [f"{ssd_path}: no ssd:System element"])
+    data: dict = {"system": {"source": str(path), "fmu_dir": str(base),
+                             "description": system.get("description") or root.get("name") or ""},
+                  "components": {}, "connections": [], "labels": {}}
+    declared = _components(system, base, data, problems)
+    _connections(system, declared, data, problems)
+    _experiment(root, data, problems)
+    data = _annotations(root, path, data, problems)
+    if "record" not in data:   # a system we did not write: record every output it declares
+        data["record"] = {"variables": [f"{inst}.{c}" for inst, conns in declared.items()
+                                        for c, kind in conns.items() if kind == "output"]}
+    return data, problems
+
+
+def _ssd_root(ssd_path: Path, problems: list[str]):
+    """The SSD's root element, checked against the SSP 1.0 schema (a deviation is a problem, a
+    file that is not an SSD raises InvalidSystem)."""
     root = _parse(ssd_path, problems, "SSP")
     if root is None:
         raise InvalidSystem(problems)
@@ -387,12 +407,12 @@ def load_ssp(path: Path) -> tuple[dict, list[str]]:
         validate_tree(etree.parse(str(ssd_path)).getroot(), "SystemStructureDescription.xsd")
     except Exception as err:
         problems.append(f"{ssd_path.name} does not follow the SSP 1.0 schema: {err}")
-    system = root.find("ssd:System", NS)
-    if system is None:
-        raise InvalidSystem(problems + [f"{ssd_path}: no ssd:System element"])
-    data: dict = {"system": {"source": str(path), "fmu_dir": str(base),
-                             "description": system.get("description") or root.get("name") or ""},
-                  "components": {}, "connections": [], "labels": {}}
+    return root
+
+
+def _components(system, base: Path, data: dict, problems: list[str]) -> dict[str, dict[str, str]]:
+    """The FMU components into data["components"] with their start values (their own bindings
+    first, then the system's "instance.variable" ones); -> each one's declared connectors."""
     declared: dict[str, dict[str, str]] = {}
     starts: dict[str, dict] = {}
     for el in system.findall("ssd:Elements/*", NS):
@@ -430,6 +450,11 @@ def load_ssp(path: Path) -> tuple[dict, list[str]]:
     for name, values in starts.items():
         if values:
             data["components"][name]["start"] = values
+    return declared
+
+
+def _connections(system, declared: dict, data: dict, problems: list[str]) -> None:
+    """The component-to-component connections into data["connections"]."""
     for i, c in enumerate(system.findall("ssd:Connections/ssd:Connection", NS)):
         ends = [c.get(k) for k in ("startElement", "startConnector", "endElement", "endConnector")]
         where = f"connection {i + 1} ({ends[0]}.{ends[1]} -> {ends[2]}.{ends[3]})"
@@ -438,25 +463,34 @@ def load_ssp(path: Path) -> tuple[dict, list[str]]:
             continue
         if list(c):
             problems.append(f"{where}: {c[0].tag.rpartition('}')[2]} on a connection is not supported")
-        for inst, conn, role in ((ends[0], ends[1], "output"), (ends[2], ends[3], "input")):
+        for inst, conn in ((ends[0], ends[1]), (ends[2], ends[3])):
             if inst in declared and conn not in declared[inst]:
                 problems.append(f"{where}: component {inst!r} declares no connector {conn!r} "
                                 f"(connectors: {', '.join(declared[inst]) or 'none'})")
         data["connections"].append({"from": f"{ends[0]}.{ends[1]}", "to": f"{ends[2]}.{ends[3]}", "delay": 0.0})
+
+
+def _experiment(root, data: dict, problems: list[str]) -> None:
+    """DefaultExperiment's start and stop times and OSP's fixed base step into data["system"]."""
     exp = root.find("ssd:DefaultExperiment", NS)
-    if exp is not None:
-        for attr, key in (("startTime", "start_time"), ("stopTime", "stop_time")):
-            if exp.get(attr) is not None:
-                try:
-                    data["system"][key] = float(exp.get(attr))
-                except ValueError:
-                    problems.append(f"DefaultExperiment {attr} = {exp.get(attr)!r}: expected a number of seconds")
-        steps = [a.get("baseStepSize") for a in _osp(exp, "FixedStepAlgorithm")]
-        if steps:
+    if exp is None:
+        return
+    for attr, key in (("startTime", "start_time"), ("stopTime", "stop_time")):
+        if exp.get(attr) is not None:
             try:
-                data["system"]["step"] = float(steps[-1])
-            except (TypeError, ValueError):
-                problems.append(f"osp:FixedStepAlgorithm baseStepSize = {steps[-1]!r}: expected a number of seconds")
+                data["system"][key] = float(exp.get(attr))
+            except ValueError:
+                problems.append(f"DefaultExperiment {attr} = {exp.get(attr)!r}: expected a number of seconds")
+    steps = [a.get("baseStepSize") for a in _osp(exp, "FixedStepAlgorithm")]
+    if steps:
+        try:
+            data["system"]["step"] = float(steps[-1])
+        except (TypeError, ValueError):
+            problems.append(f"osp:FixedStepAlgorithm baseStepSize = {steps[-1]!r}: expected a number of seconds")
+
+
+def _annotations(root, path: Path, data: dict, problems: list[str]) -> dict:
+    """data with this project's scenario annotation merged in (what an SSD has no place for)."""
     for ann in root.findall("ssd:Annotations/ssc:Annotation", NS):
         if ann.get("type") == TELEOP_ANNOTATION:
             node = ann.find("teleop:Scenario", NS)
@@ -469,10 +503,7 @@ def load_ssp(path: Path) -> tuple[dict, list[str]]:
             extra["components"] = known
             data = merge(data, extra)
             data["system"]["source"] = str(path)
-    if "record" not in data:   # a system we did not write: record every output it declares
-        data["record"] = {"variables": [f"{inst}.{c}" for inst, conns in declared.items()
-                                        for c, kind in conns.items() if kind == "output"]}
-    return data, problems
+    return data
 
 
 def resolve_step_hints(data: dict, problems: list[str]) -> dict:
