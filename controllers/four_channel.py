@@ -149,12 +149,13 @@ class _Site(Part):
         rest = self.K * (x_r - x) + self.B * (v_wanted - xd) + gain * f
         h = dt * dt / (2.0 * mass)
         free = xd * dt + rest * h
+        received = E_in_rx + g.credit        # what the far port took in, and the credit
         force, v_r = wanted, v_wanted
-        if dt == 0.0 and E_in_rx + g.credit - e_out <= 0.0:    # the start: nothing received, nothing let out
+        if dt == 0.0 and received - e_out <= 0.0:    # the start: nothing received, nothing let out
             force, v_r = 0.0, 0.0
         elif dt > 0:     # W = scale (F (free + gain F h) - f dT v_r)
-            force, v_r = limited(wanted, v_wanted, scale * free, scale * gain * h, -scale * f * dt, E_in_rx + g.credit - e_out)
-        e_out = spent(e_out, E_in_rx + g.credit, self.reserve)
+            force, v_r = limited(wanted, v_wanted, scale * free, scale * gain * h, -scale * f * dt, received - e_out)
+        e_out = spent(e_out, received, self.reserve)
         applied = self.K * (x_r - x) + self.B * (v_r - xd) + gain * force + (gain - 1.0) * f
         outputs = (site_torque(p, q, qd, f, applied), xd, x, f, e_in, work,
                    wanted - force, v_wanted - v_r, e_in - e_out, x_r)

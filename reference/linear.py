@@ -637,6 +637,11 @@ def _monodromy(sweeps) -> tuple[np.ndarray, float]:
     return M, log_scale
 
 
+def _log_modulus(value, log_scale: float) -> float:
+    """ln |z| of a multiplier of the normalised monodromy, its scale added back."""
+    return math.log(abs(value)) + log_scale if abs(value) > 0 else -math.inf
+
+
 def _power(log_value: float) -> float:
     return math.exp(min(log_value, 700.0)) if log_value < 700 else math.inf
 
@@ -651,7 +656,7 @@ def _multipliers(z, log_scale: float, per: float, p_g: float) -> list:
         if value.imag < 0 and any(abs(m.z_normalised - value.conjugate()) <= 1e-9 * max(1.0, abs(value))
                                   for m in shown):
             continue
-        lm = math.log(abs(value)) + log_scale if abs(value) > 0 else -math.inf
+        lm = _log_modulus(value, log_scale)
         shown.append(Multiplier(complex(value) * _power(log_scale), _power(per * lm),
                                 float(np.angle(value)) / (2 * math.pi * p_g), lm, complex(value)))
     return shown
@@ -711,18 +716,14 @@ def analyse(system, period: float, settle_after: float = 0.0, tol: float = TOLER
     p_g = n_g * h
     per = period / p_g
 
-    def log_modulus(value) -> float:
-        return math.log(abs(value)) + log_scale if abs(value) > 0 else -math.inf
-
-    power = _power
-    log_rho_grid = log_modulus(z[0]) if len(z) else -math.inf
-    rho_grid, rho = power(log_rho_grid), power(per * log_rho_grid)
+    log_rho_grid = _log_modulus(z[0], log_scale) if len(z) else -math.inf
+    rho_grid, rho = _power(log_rho_grid), _power(per * log_rho_grid)
     shown = _multipliers(z, log_scale, per, p_g)
     total = time.perf_counter() - started
     return Analysis("equilibrium" if constant else "periodic orbit", period, p_g, n_g, rho, rho_grid,
-                    power(log_rho_grid / n_g), log_rho_grid / p_g, shown, rel, residuals,
+                    _power(log_rho_grid / n_g), log_rho_grid / p_g, shown, rel, residuals,
                     it, converged, deviation, [loop.names[i] for i in auto],
-                    power(per * log_modulus(np.max(np.abs(z_auto)))) if len(z_auto) else 0.0,
+                    _power(per * _log_modulus(np.max(np.abs(z_auto)), log_scale)) if len(z_auto) else 0.0,
                     [loop.names[i] for i in tangent.readouts], loop.size, k_s,
                     "scalar" if any(sw.method == "scalar" for sw in sweeps) else "vectorised",
                     max(sw.check for sw in sweeps), {"settle": round(t_settle, 3), "newton": round(t_newton, 3),

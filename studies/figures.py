@@ -11,12 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controllers.registry import LAWS  # noqa: E402
-
 STYLE = {"ndob": ("proposed (NDOB)", "tab:red", "-"), "occ": ("OCC", "tab:blue", "--"),
          "dc": ("DC", "tab:green", "-."), "mssmc": ("MSSMC", "tab:purple", ":")}
-# colour and marker per law in the frontier's and the transparency report's figures
-LAW_MARKERS = {name: entry.marker for name, entry in LAWS.items()}
 PANELS = (("(a) master position x_m [m]", "master.x"), ("(b) slave position x_s [m]", "slave.x"),
           ("(c) operator force f_h [N]", "operator.f"), ("(d) -beta f_e [N]", "minus_beta_f_e"),
           ("(e) position error e_P [m]", "e_P"), ("(f) force error e_F [N]", "e_F"))

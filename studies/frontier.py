@@ -28,7 +28,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from controllers.registry import DELAY_ROBUST, FRONTIER, LAWS, MODEL_MEDIATED  # noqa: E402
-from studies.figures import LAW_MARKERS, publish  # noqa: E402
+from studies.figures import publish  # noqa: E402
 from studies.sweep import ENERGY_TOLERANCE, Point, read_points, run_sweep  # noqa: E402
 from studies.transparency import JND  # noqa: E402
 
@@ -113,7 +113,7 @@ def frontier_plot(table, cases, controllers, delays, path: Path, jnd: float = JN
         k_ax, m_ax = axes[0, col], axes[1, col]
         k_ax.axhspan(1 - jnd, 1 + jnd, color="tab:green", alpha=0.12, label=f"JND +-{jnd:.0%}")
         for ctrl in controllers:
-            color, marker = LAW_MARKERS.get(ctrl, ("black", "."))
+            color, marker = LAWS[ctrl].marker
             xs, ks, ms, xu = [], [], [], []
             for d in delays:
                 row, ex = table[(case, ctrl, d, False, False)], table[(case, ctrl, d, False, True)]

@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from controllers.registry import LAWS  # noqa: E402
-from studies.figures import LAW_MARKERS, publish  # noqa: E402
+from studies.figures import publish  # noqa: E402
 from studies.sweep import EXCITATION, EXCITE_T_END, excitation_sets  # noqa: E402
 
 CASES = (1, 2)
@@ -212,7 +212,7 @@ def _write_csv(points: dict, path: Path) -> None:
 
 
 def _style(controller: str):
-    return LAW_MARKERS.get(controller, ("black", "."))
+    return LAWS[controller].marker
 
 
 def _identified(points, case, controllers, delay):
